@@ -1,0 +1,41 @@
+# Two commands for a fresh clone:  `make run`  and  `make test`.
+# Every step leaves a stamp, so a second call skips finished set-up.
+SHELL := /bin/bash
+PYTHON ?= python3.11
+VENV := .venv
+STAMP_VENV := $(VENV)/.installed
+STAMP_BUILD := ws/install/.built
+PKG_SOURCES := $(shell find src -type f \( -name '*.py' -o -name '*.xml' -o -name '*.cfg' -o -name '*.yaml' -o -name '*.urdf' -o -name '*.png' \) -not -path '*/__pycache__/*' 2>/dev/null)
+WITH_ENV := tools/with_env
+
+# Overrides for the main job (documented in README.md)
+SECONDS_TO_RUN ?= 60
+
+.PHONY: setup build run test bench clean
+
+setup: $(STAMP_BUILD)
+
+$(STAMP_VENV): requirements.txt
+	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found (the ROS 2 Jazzy wheels are cp311)"; exit 1; }
+	$(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/pip install --quiet --disable-pip-version-check -r requirements.txt
+	touch $@
+
+$(STAMP_BUILD): $(STAMP_VENV) $(PKG_SOURCES)
+	cd ws && ../$(WITH_ENV) --no-workspace colcon build --event-handlers console_direct-
+	@tools/check_ament_build
+	touch $@
+
+build: $(STAMP_BUILD)
+
+run: $(STAMP_BUILD)
+	$(WITH_ENV) ros2run graph_common bringup src/realant_bringup/config/realant_sim_demo.yaml --duration $(SECONDS_TO_RUN)
+
+test: $(STAMP_BUILD)
+	$(WITH_ENV) python -m pytest tests
+
+bench: $(STAMP_BUILD)
+	$(WITH_ENV) python bench/pose_accuracy.py
+
+clean:
+	rm -rf ws/build ws/install ws/log

@@ -1,0 +1,1 @@
+"""Donkey car (L2D) nodes: PWM driver, teleop, drive mux, reward monitor (skeleton)."""

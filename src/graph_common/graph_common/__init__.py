@@ -1,0 +1,1 @@
+"""Robot-agnostic pieces both robots share: camera node, image conversion, bringup runner."""

@@ -1,0 +1,1 @@
+"""RealAnt hardware nodes, camera perception (ArUco pose), calibration and parameter files."""
