@@ -18,11 +18,11 @@ setup: $(STAMP_BUILD)
 $(STAMP_VENV): requirements.txt
 	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found (the ROS 2 Jazzy wheels are cp311)"; exit 1; }
 	$(PYTHON) -m venv $(VENV)
-	$(VENV)/bin/pip install --quiet --disable-pip-version-check -r requirements.txt
+	flock $(VENV)/.pip.lock $(VENV)/bin/pip install --quiet --disable-pip-version-check -r requirements.txt
 	touch $@
 
 $(STAMP_BUILD): $(STAMP_VENV) $(PKG_SOURCES)
-	cd ws && ../$(WITH_ENV) --no-workspace colcon build --event-handlers console_direct-
+	cd ws && flock .build.lock ../$(WITH_ENV) --no-workspace colcon build --symlink-install --event-handlers console_direct-
 	@tools/check_ament_build
 	touch $@
 
