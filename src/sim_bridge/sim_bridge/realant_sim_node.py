@@ -1,0 +1,238 @@
+"""realant_sim: the PyBullet stand-in for the RealAnt hardware.
+
+It publishes exactly what the real robot's drivers publish — the overhead
+camera's `camera/image_raw` and `camera/camera_info`, the servos'
+`joint_states` — and obeys the same `joint_commands`, plus `/clock`. So the
+perception, monitor and learner nodes cannot tell it from the robot, apart
+from ground truth on `/sim/<robot>/ground_truth_pose|twist`, which exists for
+tests and benchmarks only and is never read by the learning path.
+
+Timing modes:
+- lockstep: after each control step the simulation waits (up to
+  `lockstep_timeout_s` of wall time) for the next joint command, then
+  advances one control period. Every node runs on `/clock`, so a slow
+  learner or renderer slows time down instead of missing steps.
+- realtime: the simulation advances one control period per wall-clock
+  period with whatever command arrived last, as the hardware does.
+
+Observation latency (default 100 ms, as measured on the real robot) is
+modelled by holding each measurement back until the simulated clock has
+passed its stamp plus the latency; stamps stay at the measurement time.
+"""
+import collections
+import threading
+import time
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PoseStamped, TwistStamped
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import CameraInfo, Image, JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+
+from graph_common.image_conversion import numpy_to_image
+from graph_common.parameters import described as _doc
+from graph_common.spinning import BackgroundSpinner
+from realant_bringup import robot_spec
+from sim_bridge.ax12_servo import AX12Parameters
+from sim_bridge.realant_world import CameraSettings, RealAntWorld, WorldSettings
+
+
+def stamp_from_seconds(seconds: float) -> Time:
+    nanoseconds = int(round(seconds * 1e9))
+    return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
+
+
+class RealAntSim(Node):
+    def __init__(self):
+        super().__init__('realant_sim')
+        # --- parameters (all in one place; see config/realant_sim.yaml) ---
+        self.declare_parameter('mode', 'lockstep', _doc('lockstep | realtime'))
+        self.declare_parameter('control_rate_hz', robot_spec.CONTROL_RATE_HZ, _doc('simulation steps per second'))
+        self.declare_parameter('lockstep_timeout_s', 1.0,
+                               _doc('lockstep: wall seconds to wait for a joint command before stepping anyway'))
+        self.declare_parameter('observation_latency_s', 0.1, _doc('delay between measurement and publication'))
+        self.declare_parameter('joint_position_noise_std', 0.0, _doc('rad, added to joint_states positions'))
+        self.declare_parameter('joint_velocity_noise_std', 0.0, _doc('rad/s, added to joint_states velocities'))
+        self.declare_parameter('image_noise_std', 0.0, _doc('grey levels of Gaussian noise added to each image'))
+        self.declare_parameter('servo_deadband_units', 1.0, _doc('AX-12A compliance margin, position units'))
+        self.declare_parameter('servo_torque_limit', 1.0, _doc('fraction of the 1.5 N·m stall torque'))
+        self.declare_parameter('physics_rate_hz', 1000.0, _doc('physics steps per simulated second'))
+        self.declare_parameter('camera_width', 640, _doc('pixels'))
+        self.declare_parameter('camera_height', 480, _doc('pixels'))
+        self.declare_parameter('camera_vertical_fov_deg', 50.0, _doc('degrees'))
+        self.declare_parameter('camera_position', [0.30, 0.0, 0.85], _doc('x, y, z in the arena frame, m'))
+        self.declare_parameter('camera_frame_id', 'camera_optical_frame', _doc('frame of the camera images'))
+        self.declare_parameter('start_pose', [0.30, 0.0, 0.0], _doc('x, y (m) and yaw (rad) of the robot at start'))
+        self.declare_parameter('seed', 0, _doc('seed of the noise generators'))
+        get = lambda name: self.get_parameter(name).value  # noqa: E731
+
+        self.mode = get('mode')
+        if self.mode not in ('lockstep', 'realtime'):
+            raise ValueError(f"parameter 'mode' must be 'lockstep' or 'realtime', not '{self.mode}'")
+        self.period = 1.0 / get('control_rate_hz')
+        self.lockstep_timeout = get('lockstep_timeout_s')
+        self.latency = get('observation_latency_s')
+        self.joint_noise = (get('joint_position_noise_std'), get('joint_velocity_noise_std'))
+        self.image_noise = get('image_noise_std')
+        self.camera_frame_id = get('camera_frame_id')
+        self.rng = np.random.default_rng(get('seed'))
+        camera = CameraSettings(width=get('camera_width'), height=get('camera_height'),
+                                vertical_fov_deg=get('camera_vertical_fov_deg'),
+                                position=tuple(get('camera_position')))
+        start = get('start_pose')
+        self.world = RealAntWorld(
+            WorldSettings(physics_rate_hz=get('physics_rate_hz'), start_position=(start[0], start[1]),
+                          start_yaw=start[2]),
+            camera,
+            AX12Parameters(deadband_units=get('servo_deadband_units'), torque_limit=get('servo_torque_limit')))
+        self.camera_info = self._camera_info(camera)
+
+        # --- topics ---
+        reliable = QoSProfile(depth=10)
+        self.image_pub = self.create_publisher(Image, 'camera/image_raw', qos_profile_sensor_data)
+        self.info_pub = self.create_publisher(CameraInfo, 'camera/camera_info', qos_profile_sensor_data)
+        self.joint_pub = self.create_publisher(JointState, 'joint_states', reliable)
+        self.clock_pub = self.create_publisher(Clock, '/clock', reliable)
+        truth_ns = '/sim' + (self.get_namespace() if self.get_namespace() != '/' else '/realant')
+        self.truth_pose_pub = self.create_publisher(PoseStamped, truth_ns + '/ground_truth_pose', reliable)
+        self.truth_twist_pub = self.create_publisher(TwistStamped, truth_ns + '/ground_truth_twist', reliable)
+        self.create_subscription(Float64MultiArray, 'joint_commands', self._on_command, reliable)
+        self.create_service(Trigger, truth_ns + '/reset', self._on_reset)
+
+        self._command = robot_spec.NEUTRAL_POSE.copy()
+        self._command_lock = threading.Lock()
+        self._command_arrived = threading.Event()
+        self._reset_requested = threading.Event()
+        self._pending = collections.deque()   # (publish_at, publisher, message), in time order
+        self.steps = 0
+        self.get_logger().info(f'RealAnt stand-in ready: {self.mode}, {1.0 / self.period:.0f} Hz, '
+                               f'camera {camera.width}×{camera.height}, latency {self.latency * 1e3:.0f} ms')
+
+    # --- callbacks (executor thread) ---
+    def _on_command(self, msg: Float64MultiArray):
+        try:
+            goals = robot_spec.validate_joint_vector(msg.data, 'joint_commands.data')
+        except ValueError as error:
+            self.get_logger().error(f'rejected command: {error}')
+            return
+        with self._command_lock:
+            self._command = goals
+        self._command_arrived.set()
+
+    def _on_reset(self, request, response):
+        self._reset_requested.set()
+        response.success, response.message = True, 'robot will be put back at its start pose'
+        return response
+
+    # --- simulation loop (main thread) ---
+    def run(self):
+        self._measure_and_publish()
+        next_tick = time.monotonic()
+        while rclpy.ok():
+            if self.mode == 'lockstep':
+                self._wait_for_command()
+            else:
+                next_tick += self.period
+                time.sleep(max(0.0, next_tick - time.monotonic()))
+            if self._reset_requested.is_set():
+                self._reset_requested.clear()
+                self.world.reset()
+            with self._command_lock:
+                self.world.set_joint_goals(self._command)
+            self.world.step(self.period)
+            self.steps += 1
+            self._measure_and_publish()
+
+    def _wait_for_command(self):
+        deadline = time.monotonic() + self.lockstep_timeout
+        while rclpy.ok() and time.monotonic() < deadline:
+            if self._command_arrived.wait(0.05):
+                self._command_arrived.clear()
+                return
+
+    def _measure_and_publish(self):
+        now = self.world.sim_time
+        stamp = stamp_from_seconds(now)
+        self.clock_pub.publish(Clock(clock=stamp))
+
+        position, velocity, effort = self.world.joint_state()
+        joints = JointState()
+        joints.header.stamp = stamp
+        joints.name = list(robot_spec.JOINT_NAMES)
+        joints.position = (position + self.rng.normal(0.0, self.joint_noise[0], position.shape)).tolist() \
+            if self.joint_noise[0] > 0 else position.tolist()
+        joints.velocity = (velocity + self.rng.normal(0.0, self.joint_noise[1], velocity.shape)).tolist() \
+            if self.joint_noise[1] > 0 else velocity.tolist()
+        joints.effort = effort.tolist()
+        self._pending.append((now + self.latency, self.joint_pub, joints))
+
+        rgb = self.world.render()
+        if self.image_noise > 0:
+            noisy = rgb.astype(np.float32) + self.rng.normal(0.0, self.image_noise, rgb.shape).astype(np.float32)
+            rgb = np.clip(noisy, 0, 255).astype(np.uint8)
+        image = numpy_to_image(rgb, 'rgb8')
+        image.header.stamp, image.header.frame_id = stamp, self.camera_frame_id
+        info = CameraInfo()
+        info.header = image.header
+        for field in ('height', 'width', 'distortion_model', 'd', 'k', 'r', 'p'):
+            setattr(info, field, getattr(self.camera_info, field))
+        self._pending.append((now + self.latency, self.image_pub, image))
+        self._pending.append((now + self.latency, self.info_pub, info))
+
+        self._publish_ground_truth(stamp)
+        # Everything whose latency has elapsed goes out now (1 µs slack for float rounding).
+        while self._pending and self._pending[0][0] <= now + 1e-6:
+            _, publisher, message = self._pending.popleft()
+            publisher.publish(message)
+
+    def _publish_ground_truth(self, stamp):
+        position, orientation, linear, angular = self.world.torso_pose()
+        pose = PoseStamped()
+        pose.header.stamp, pose.header.frame_id = stamp, 'arena'
+        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = position.tolist()
+        o = pose.pose.orientation
+        o.x, o.y, o.z, o.w = orientation.tolist()
+        self.truth_pose_pub.publish(pose)
+        twist = TwistStamped()
+        twist.header = pose.header
+        twist.twist.linear.x, twist.twist.linear.y, twist.twist.linear.z = linear.tolist()
+        twist.twist.angular.x, twist.twist.angular.y, twist.twist.angular.z = angular.tolist()
+        self.truth_twist_pub.publish(twist)
+
+    def _camera_info(self, camera: CameraSettings) -> CameraInfo:
+        k = camera.intrinsics()
+        info = CameraInfo()
+        info.height, info.width = camera.height, camera.width
+        info.distortion_model = 'plumb_bob'
+        info.d = [0.0] * 5
+        info.k = k.ravel().tolist()
+        info.r = np.eye(3).ravel().tolist()
+        info.p = np.hstack([k, np.zeros((3, 1))]).ravel().tolist()
+        return info
+
+    def destroy_node(self):
+        self.world.close()
+        super().destroy_node()
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = RealAntSim()
+    spinner = BackgroundSpinner(node)
+    try:
+        node.run()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        spinner.stop()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,149 @@
+"""The simulated RealAnt arena: floor, floor board, robot, overhead camera.
+
+No ROS here: `RealAntWorld` is plain Python so tests and benchmarks can use it
+directly. The node (realant_sim_node.py) wraps it in topics.
+
+World frame = the `arena` frame: the floor reference board lies at its
+origin, x along the board's rows, z up (REP 103). The camera hangs above the
+robot's start, looking straight down; image right is +x, image up is +y.
+"""
+import math
+import os
+import tempfile
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import pybullet as p
+
+from realant_bringup import robot_spec
+from realant_bringup.boards import FLOOR_BOARD, TORSO_BOARD
+from sim_bridge.ax12_servo import AX12Parameters, AX12ServoBank, quantize
+from sim_bridge.realant_model import RealAntDimensions, build_realant, create_textured_quad
+
+
+@dataclass
+class CameraSettings:
+    width: int = 640
+    height: int = 480
+    vertical_fov_deg: float = 50.0
+    position: tuple = (0.30, 0.0, 0.85)     # metres, arena frame
+    near: float = 0.05
+    far: float = 3.0
+
+    def intrinsics(self):
+        """3×3 K matching the renderer's projection (OpenCV pixel-centre convention)."""
+        fy = (self.height / 2.0) / math.tan(math.radians(self.vertical_fov_deg) / 2.0)
+        return np.array([[fy, 0.0, (self.width - 1) / 2.0],
+                         [0.0, fy, (self.height - 1) / 2.0],
+                         [0.0, 0.0, 1.0]])
+
+
+@dataclass
+class WorldSettings:
+    physics_rate_hz: float = 1000.0
+    start_position: tuple = (0.30, 0.0)
+    start_yaw: float = 0.0
+    floor_friction: float = 0.9
+    board_pixels_per_metre: float = 4000.0   # texture resolution of the rendered boards
+    floor_board_margin: float = 0.01
+
+
+class RealAntWorld:
+    def __init__(self, world: WorldSettings = WorldSettings(), camera: CameraSettings = CameraSettings(),
+                 servo: AX12Parameters = AX12Parameters(), dims: RealAntDimensions = RealAntDimensions()):
+        self.settings, self.camera, self.dims = world, camera, dims
+        self.client = p.connect(p.DIRECT)
+        p.setGravity(0, 0, -9.81, physicsClientId=self.client)
+        p.setTimeStep(1.0 / world.physics_rate_hz, physicsClientId=self.client)
+        self._texture_dir = tempfile.TemporaryDirectory(prefix='realant_sim_')
+        self.sim_time = 0.0
+
+        floor = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=self.client)
+        self.floor = p.createMultiBody(0, floor, -1, [0, 0, 0], physicsClientId=self.client)
+        p.changeDynamics(self.floor, -1, lateralFriction=world.floor_friction, physicsClientId=self.client)
+        floor_texture = self._board_texture(FLOOR_BOARD, world.floor_board_margin)
+        floor_quad = create_textured_quad(self.client, FLOOR_BOARD.width + 2 * world.floor_board_margin,
+                                          FLOOR_BOARD.height + 2 * world.floor_board_margin, floor_texture)
+        board_body = p.createMultiBody(0, -1, floor_quad, [0, 0, 0.0005], physicsClientId=self.client)
+        p.changeVisualShape(board_body, -1, textureUniqueId=floor_texture, physicsClientId=self.client)
+
+        torso_texture = self._board_texture(TORSO_BOARD, dims.board_margin)
+        start_height = dims.standing_height(robot_spec.NEUTRAL_POSE[1]) + 0.005
+        self.robot = build_realant(self.client, [*world.start_position, start_height], world.start_yaw,
+                                   TORSO_BOARD, torso_texture, dims)
+        self.joints = list(range(robot_spec.NUM_JOINTS))
+        # Joint motors default to velocity control; switch them off so the servo model's torques act alone.
+        p.setJointMotorControlArray(self.robot, self.joints, p.VELOCITY_CONTROL, forces=[0.0] * len(self.joints),
+                                    physicsClientId=self.client)
+        self.servos = AX12ServoBank(robot_spec.NEUTRAL_POSE, servo)
+        self.reset()
+
+        eye = np.asarray(camera.position, dtype=np.float64)
+        self._view = p.computeViewMatrix(eye.tolist(), [eye[0], eye[1], 0.0], [0.0, 1.0, 0.0],
+                                         physicsClientId=self.client)
+        self._projection = p.computeProjectionMatrixFOV(camera.vertical_fov_deg, camera.width / camera.height,
+                                                        camera.near, camera.far, physicsClientId=self.client)
+
+    def _board_texture(self, board, margin):
+        path = os.path.join(self._texture_dir.name, f'{board.name}.png')
+        cv2.imwrite(path, board.render(self.settings.board_pixels_per_metre, margin))
+        return p.loadTexture(path, physicsClientId=self.client)
+
+    def reset(self, position=None, yaw=None, joint_angles=None):
+        """Put the robot standing at `position` (x, y) with `yaw`, joints at `joint_angles`."""
+        joint_angles = robot_spec.NEUTRAL_POSE if joint_angles is None else np.asarray(joint_angles)
+        position = self.settings.start_position if position is None else position
+        yaw = self.settings.start_yaw if yaw is None else yaw
+        height = self.dims.standing_height(float(np.mean(joint_angles[1::2]))) + 0.002
+        p.resetBasePositionAndOrientation(self.robot, [position[0], position[1], height],
+                                          p.getQuaternionFromEuler([0, 0, yaw]), physicsClientId=self.client)
+        p.resetBaseVelocity(self.robot, [0, 0, 0], [0, 0, 0], physicsClientId=self.client)
+        for joint, angle in zip(self.joints, joint_angles):
+            p.resetJointState(self.robot, joint, float(angle), 0.0, physicsClientId=self.client)
+        self.servos.set_goal(joint_angles)
+
+    def set_joint_goals(self, goals: np.ndarray):
+        """Goal angles in radians, clamped to the joint limits as the servo driver does."""
+        self.servos.set_goal(np.clip(goals, robot_spec.JOINT_LOWER, robot_spec.JOINT_UPPER))
+
+    def joint_state(self):
+        """(position, velocity, effort) arrays: the servos' own (quantised) readings and applied torque."""
+        states = p.getJointStates(self.robot, self.joints, physicsClientId=self.client)
+        position = np.array([s[0] for s in states])
+        velocity = np.array([s[1] for s in states])
+        return quantize(position, self.servos.zero_angles), velocity, self._last_torque.copy()
+
+    def step(self, duration: float):
+        """Advance the physics by `duration` seconds, servos updating their torque every physics step."""
+        steps = max(1, int(round(duration * self.settings.physics_rate_hz)))
+        for _ in range(steps):
+            states = p.getJointStates(self.robot, self.joints, physicsClientId=self.client)
+            position = np.fromiter((s[0] for s in states), np.float64, len(self.joints))
+            velocity = np.fromiter((s[1] for s in states), np.float64, len(self.joints))
+            self._last_torque = self.servos.torque(position, velocity)
+            p.setJointMotorControlArray(self.robot, self.joints, p.TORQUE_CONTROL,
+                                        forces=self._last_torque.tolist(), physicsClientId=self.client)
+            p.stepSimulation(physicsClientId=self.client)
+        self.sim_time += steps / self.settings.physics_rate_hz
+
+    _last_torque = np.zeros(robot_spec.NUM_JOINTS)
+
+    def torso_pose(self):
+        """Ground truth: (position xyz, quaternion xyzw, linear velocity, angular velocity) in the arena frame."""
+        position, orientation = p.getBasePositionAndOrientation(self.robot, physicsClientId=self.client)
+        linear, angular = p.getBaseVelocity(self.robot, physicsClientId=self.client)
+        return np.array(position), np.array(orientation), np.array(linear), np.array(angular)
+
+    def render(self) -> np.ndarray:
+        """The overhead camera's RGB image (H×W×3 uint8)."""
+        cam = self.camera
+        _, _, rgba, _, _ = p.getCameraImage(cam.width, cam.height, self._view, self._projection,
+                                            renderer=p.ER_TINY_RENDERER, shadow=0,
+                                            flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=self.client)
+        return np.reshape(np.asarray(rgba, dtype=np.uint8), (cam.height, cam.width, 4))[:, :, :3]
+
+    def close(self):
+        if p.isConnected(self.client):
+            p.disconnect(self.client)
+        self._texture_dir.cleanup()
