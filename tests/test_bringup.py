@@ -35,9 +35,9 @@ from rclpy.node import Node
 rclpy.init(args=sys.argv)
 node = Node('spinner')
 node.declare_parameter('greeting', '')
-print(f"greeting={node.get_parameter('greeting').value} namespace={node.get_namespace()} "
-      f"log_dir={os.environ.get('BRINGUP_LOG_DIR')}")
 try:
+    print(f"greeting={node.get_parameter('greeting').value} namespace={node.get_namespace()} "
+          f"log_dir={os.environ.get('BRINGUP_LOG_DIR')}")
     rclpy.spin(node)
 except (KeyboardInterrupt, ExternalShutdownException):
     pass
@@ -237,8 +237,10 @@ def test_nodes_run_in_namespace_and_sigint_stops_every_process(run_graph, rclpy_
         executor.shutdown()
         observer.destroy_node()
 
+    # Stop only once every node is past its start-up (a node visible in the graph may still be importing).
+    for name, text in (('spinner', 'greeting='), ('second_spinner', 'greeting='), ('sleeper', 'sleeping')):
+        assert wait_for_file_text(runner.log_dir / f'{name}.log', text, 10.0), runner.output
     # The sleeper's own child is in its process group: the check below can see it.
-    assert wait_for_file_text(runner.log_dir / 'sleeper.log', 'sleeping', 10.0)
     members = live_group_members(set(started.values()))
     assert sum(1 for pgid in members.values() if pgid == started['sleeper']) == 2, members
 

@@ -23,6 +23,7 @@ setup(
         'console_scripts': [
             'camera = graph_common.camera_node:main',
             'bringup = graph_common.bringup:main',
+            'episode_logger = graph_common.episode_logger_node:main',
         ],
     },
 )

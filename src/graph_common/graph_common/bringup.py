@@ -22,6 +22,7 @@ called `bringup`, so no node ever sees these parameters.
         required: []                  # optional; empty or missing: every node is required
         exit_when: scripted_gait      # optional; this node exiting with code 0 ends the run successfully
         grace_period: 5.0             # optional; seconds between SIGINT, SIGTERM and SIGKILL when stopping
+        console: [scripted_gait]      # optional; nodes whose output is also echoed on the runner's terminal
     /**:
       ros__parameters:
         use_sim_time: true
@@ -87,7 +88,7 @@ from pathlib import Path
 import yaml
 
 DESCRIPTION_NODE = 'bringup'
-DESCRIPTION_KEYS = ('namespace', 'nodes', 'required', 'exit_when', 'grace_period')
+DESCRIPTION_KEYS = ('namespace', 'nodes', 'required', 'exit_when', 'grace_period', 'console')
 DEFAULT_GRACE_PERIOD = 5.0
 DEFAULT_LOG_ROOT = Path('runs') / 'logs'
 # How often the runner looks at its nodes; short enough that a dying node
@@ -152,6 +153,7 @@ class GraphDescription:
     required: frozenset[str]  # names of the nodes whose exit ends the run
     exit_when: str | None
     grace_period: float
+    console: frozenset[str] = frozenset()  # nodes whose log is echoed on the terminal
 
 
 def load_description(params_file: Path) -> GraphDescription:
@@ -191,7 +193,11 @@ def load_description(params_file: Path) -> GraphDescription:
     exit_when = params.get('exit_when') or None
     if exit_when is not None and not isinstance(exit_when, str):
         raise DescriptionError('bringup.exit_when must be a node name')
-    for key, referenced in (('required', required), ('exit_when', [exit_when] if exit_when else [])):
+    console = params.get('console') or []
+    if not isinstance(console, list) or not all(isinstance(name, str) for name in console):
+        raise DescriptionError('bringup.console must be a list of node names')
+    for key, referenced in (('required', required), ('exit_when', [exit_when] if exit_when else []),
+                            ('console', console)):
         strangers = [name for name in referenced if name not in names]
         if strangers:
             raise DescriptionError(f"bringup.{key} names {', '.join(strangers)}, which is not in bringup.nodes "
@@ -203,7 +209,8 @@ def load_description(params_file: Path) -> GraphDescription:
     if isinstance(grace_period, bool) or not isinstance(grace_period, (int, float)) or grace_period <= 0:
         raise DescriptionError(f'bringup.grace_period {grace_period!r} must be a positive number of seconds')
 
-    return GraphDescription(params_file.resolve(), namespace, nodes, required_names, exit_when, float(grace_period))
+    return GraphDescription(params_file.resolve(), namespace, nodes, required_names, exit_when, float(grace_period),
+                            frozenset(console))
 
 
 def check_rcl_accepts(params_file: Path) -> None:
@@ -284,7 +291,11 @@ def process_groups_alive(pgids) -> set[int]:
 
 
 def _parent_death_preexec(parent_pid: int):
-    """A preexec_fn that makes the kernel kill the child when the runner dies."""
+    """A preexec_fn that makes the kernel kill the child when the runner dies.
+
+    The kernel sends the death signal when the *thread* that forked the child
+    ends, so nodes must be started from the main thread (the runner has no other).
+    """
     libc = ctypes.CDLL(None, use_errno=True)  # loaded here, before fork, not in the child
     prctl = libc.prctl
     prctl.argtypes = [ctypes.c_int, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong]
@@ -310,6 +321,17 @@ class NodeProcess:
                                           env=env, start_new_session=True, preexec_fn=preexec)
         self.pgid = self.popen.pid  # start_new_session makes the child the leader of a new group
         self.exit_reported = False
+        self.echo_offset = 0  # bytes of the log already echoed on the terminal (console nodes)
+
+    def echo_new_output(self) -> None:
+        """Copy what the node wrote to its log since the last call onto the runner's stdout."""
+        with open(self.log_path, 'rb') as log:
+            log.seek(self.echo_offset)
+            chunk = log.read()
+        if chunk:
+            self.echo_offset += len(chunk)
+            sys.stdout.buffer.write(chunk)
+            sys.stdout.flush()
 
     def poll(self) -> int | None:
         return self.popen.poll()
@@ -389,6 +411,9 @@ class GraphRunner:
                     self.report_failure(node, returncode)
                     return EXIT_NODE_FAILED
                 say(f'{name} {describe_exit(returncode)} (not required; the rest keep running)')
+            for node in self.nodes:
+                if node.spec.name in self.description.console:
+                    node.echo_new_output()
             if all(node.exit_reported for node in self.nodes):
                 failed = any(node.poll() != 0 for node in self.nodes)
                 say('no node is running any more')
@@ -485,6 +510,9 @@ def main(argv=None) -> int:
             runner.stop_requests.clear()
     finally:
         runner.stop_all()
+        for node in runner.nodes:
+            if node.spec.name in description.console:
+                node.echo_new_output()  # what the node printed while stopping (its summary)
     return exit_code
 
 

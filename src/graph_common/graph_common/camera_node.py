@@ -47,6 +47,7 @@ from sensor_msgs.msg import CameraInfo, Image
 
 from graph_common.camera_info_yaml import load_camera_info
 from graph_common.image_conversion import numpy_to_image
+from graph_common.parameters import described
 
 # encoding parameter -> conversion from OpenCV's BGR frames (None: as is)
 ENCODING_CONVERSIONS = {'bgr8': None, 'rgb8': cv2.COLOR_BGR2RGB, 'mono8': cv2.COLOR_BGR2GRAY}
@@ -98,6 +99,11 @@ def open_capture(device: str, width: int = 0, height: int = 0, fps: float = 0.0,
     return capture
 
 
+def reopen_delay(attempt: int) -> float:
+    """Seconds to wait before reopen attempt number `attempt` + 1 (growing, then capped)."""
+    return REOPEN_BACKOFF_S[min(attempt, len(REOPEN_BACKOFF_S)) - 1] if attempt > 0 else 0.0
+
+
 def resolve_camera_info_url(url: str) -> str:
     """The file path of a camera_info_url: a plain path or file:// URL ('' stays '')."""
     if url.startswith('file://'):
@@ -111,21 +117,21 @@ class CameraNode(Node):
 
     def __init__(self):
         super().__init__('camera')
-        self.declare_parameter('device', '/dev/video0', ParameterDescriptor(
-            description='V4L2 device path (or index), or a video file played in a loop at fps'))
-        self.declare_parameter('width', 1280, ParameterDescriptor(description='requested frame width in pixels'))
-        self.declare_parameter('height', 720, ParameterDescriptor(description='requested frame height in pixels'))
+        self.declare_parameter('device', '/dev/video0', described(
+            'V4L2 device path (or index), or a video file played in a loop at fps'))
+        self.declare_parameter('width', 1280, described('requested frame width in pixels'))
+        self.declare_parameter('height', 720, described('requested frame height in pixels'))
         # dynamic_typing: `fps: 30` and `fps: 29.97` are both natural in a parameter file.
         self.declare_parameter('fps', 60.0, ParameterDescriptor(
             description='requested frame rate (Hz); also the playback rate of a video file', dynamic_typing=True))
-        self.declare_parameter('fourcc', 'MJPG', ParameterDescriptor(
-            description="V4L2 pixel format as a FourCC, e.g. MJPG or YUYV ('' keeps the driver's)"))
-        self.declare_parameter('frame_id', 'camera_optical_frame', ParameterDescriptor(
-            description='header.frame_id: the camera optical frame (REP 103: z forward, x right, y down)'))
-        self.declare_parameter('camera_info_url', '', ParameterDescriptor(
-            description="calibration YAML (path or file:// URL); '' publishes an uncalibrated CameraInfo (zero K)"))
-        self.declare_parameter('encoding', 'bgr8', ParameterDescriptor(
-            description=f'image encoding: {", ".join(ENCODING_CONVERSIONS)}'))
+        self.declare_parameter('fourcc', 'MJPG', described(
+            "V4L2 pixel format as a FourCC, e.g. MJPG or YUYV ('' keeps the driver's)"))
+        self.declare_parameter('frame_id', 'camera_optical_frame', described(
+            'header.frame_id: the camera optical frame (REP 103: z forward, x right, y down)'))
+        self.declare_parameter('camera_info_url', '', described(
+            "calibration YAML (path or file:// URL); '' publishes an uncalibrated CameraInfo (zero K)"))
+        self.declare_parameter('encoding', 'bgr8', described(
+            f'image encoding: {", ".join(ENCODING_CONVERSIONS)}'))
 
         self.device = self.get_parameter('device').value
         self.requested_width = self.get_parameter('width').value
@@ -160,6 +166,7 @@ class CameraNode(Node):
 
         self.capture = self._open()
         ok, first_frame = self.capture.read()
+        first_stamp = self.get_clock().now()
         if not ok:
             self.capture.release()
             raise CameraError(f"camera device '{self.device}' opened but delivers no frames "
@@ -209,16 +216,16 @@ class CameraNode(Node):
             + (f', calibration {calibration_path}' if self.calibrated else ''))
         self.diagnostics_timer = self.create_timer(DIAGNOSTICS_PERIOD_S, self.publish_diagnostics)
         self.stop_event = threading.Event()
-        self.capture_thread = threading.Thread(target=self.capture_loop, args=(first_frame,),
+        self.capture_thread = threading.Thread(target=self.capture_loop, args=(first_frame, first_stamp),
                                                name='camera_capture', daemon=True)
         self.capture_thread.start()
 
     def _open(self) -> cv2.VideoCapture:
         return open_capture(self.device, self.requested_width, self.requested_height, self.requested_fps, self.fourcc)
 
-    def capture_loop(self, first_frame):
+    def capture_loop(self, first_frame, first_stamp):
         """Read, stamp and publish frames until stopped; reopen a lost device with back-off."""
-        self.publish_frame(first_frame, self.get_clock().now())
+        self.publish_frame(first_frame, first_stamp)
         frames_since_open = 1
         consecutive_failures = 0
         reopen_attempt = 0
@@ -227,17 +234,15 @@ class CameraNode(Node):
         last_frame_time = time.monotonic()
         while not self.stop_event.is_set():
             if self.capture is None:
-                delay = REOPEN_BACKOFF_S[min(reopen_attempt, len(REOPEN_BACKOFF_S) - 1)]
-                if reopen_attempt > 0 and self.stop_event.wait(delay):
+                if reopen_attempt > 0 and self.stop_event.wait(reopen_delay(reopen_attempt)):
                     break
                 reopen_attempt += 1
                 try:
                     self.capture = self._open()
                 except CameraError as error:
-                    with self.lock:
-                        self.last_error = str(error)
+                    self._mark_lost(str(error))
                     self.get_logger().warning(f'reopen attempt {reopen_attempt} failed: {error}; '
-                                              f'next try in {REOPEN_BACKOFF_S[min(reopen_attempt, len(REOPEN_BACKOFF_S) - 1)]:g} s')
+                                              f'next try in {reopen_delay(reopen_attempt):g} s')
                     continue
                 frames_since_open = 0
                 next_file_frame = last_frame_time = time.monotonic()
@@ -264,8 +269,9 @@ class CameraNode(Node):
                         self.device_lost_since = None
                         self.reconnects += 1
                 if (frame.shape[1], frame.shape[0]) != self.frame_size:
+                    expected = f'{self.frame_size[0]}×{self.frame_size[1]}'
                     self._fail(f"camera device '{self.device}' changed its frame size to "
-                               f'{frame.shape[1]}×{frame.shape[0]} (expected {self.frame_size[0]}×{self.frame_size[1]})')
+                               f'{frame.shape[1]}×{frame.shape[0]} (expected {expected})')
                     continue
                 if not self.is_file and frames_since_open > 0:
                     missed = int(round((arrival - last_frame_time) * self.nominal_fps)) - 1
@@ -293,8 +299,8 @@ class CameraNode(Node):
                            f'({consecutive_failures} failed reads); reopening it with back-off')
                 consecutive_failures = 0
 
-    def _fail(self, message):
-        """Mark the device lost: log once, release it; the capture loop reopens it."""
+    def _mark_lost(self, message):
+        """Record that the device is lost (logged as an error once per loss, shown in diagnostics)."""
         with self.lock:
             first = self.device_lost_since is None
             if first:
@@ -302,6 +308,10 @@ class CameraNode(Node):
             self.last_error = message
         if first:
             self.get_logger().error(message)
+
+    def _fail(self, message):
+        """The device stopped working: mark it lost and release it; the capture loop reopens it."""
+        self._mark_lost(message)
         if self.capture is not None:
             self.capture.release()
         self.capture = None
@@ -314,8 +324,16 @@ class CameraNode(Node):
         image.header.stamp = stamp.to_msg()
         image.header.frame_id = self.frame_id
         self.camera_info.header = image.header
-        self.image_publisher.publish(image)
-        self.camera_info_publisher.publish(self.camera_info)
+        try:
+            self.image_publisher.publish(image)
+            self.camera_info_publisher.publish(self.camera_info)
+        except Exception:
+            # Ctrl-C shuts the context down from the signal handler, possibly mid-publish;
+            # that is the end of capture, not an error. Anything else is.
+            if self.context.ok():
+                raise
+            self.stop_event.set()
+            return
         with self.lock:
             self.frames_published += 1
             self.window_frames += 1

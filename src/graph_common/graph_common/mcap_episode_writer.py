@@ -11,7 +11,9 @@ storage plugin writes them:
   the full definition text (graph_common.msg_definitions);
 - one channel per topic, message encoding `cdr`, metadata
   `offered_qos_profiles` (the publishers' QoS as rosbag2's YAML) and
-  `topic_type_hash`;
+  `topic_type_hash`; registered at the topic's first message in the file,
+  and every other known topic when the file is finished, so each file lists
+  all topics, the silent ones too;
 - messages with logTime = receive time and publishTime = the sender's time;
 - zstd-compressed chunks with CRCs, message/chunk/metadata indexes, a summary.
 
@@ -265,6 +267,9 @@ class EpisodeRecorder:
             self.log_error(f'episode writer did not finish within {timeout:.0f} s; '
                            f'{len(self._queue)} messages not written')
 
+    def writer_alive(self) -> bool:
+        return self._thread.is_alive()
+
     def stats(self) -> dict:
         with self._condition:
             depth, queued_bytes = len(self._queue), self._queue_bytes
@@ -355,9 +360,9 @@ class EpisodeRecorder:
             self._next_index += 1
         self._file_index = self._next_index
         self._file_episode = None
+        # Channels are registered at their first message, when the publishers' QoS is surely known,
+        # and the silent ones when the file is finished.
         self._file = EpisodeFile(self._path(self._file_index), self.chunk_size)
-        for record in self._topics.values():
-            self._file.ensure_channel(record)
 
     def _adopt_episode(self, episode: int):
         """Name the open file after the monitor's episode index, if that name is free."""
@@ -397,6 +402,8 @@ class EpisodeRecorder:
         else:
             metadata['episode'] = self._file_episode if self._file_episode is not None else ''
         try:
+            for record in self._topics.values():
+                episode_file.ensure_channel(record)   # every known topic is listed, silent ones too
             size = episode_file.finish(metadata)
             final_path = episode_file.path
             if partial:

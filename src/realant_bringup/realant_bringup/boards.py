@@ -84,7 +84,7 @@ TORSO_BOARD = BoardSpec(name='torso', markers_x=2, markers_y=2, marker_length=0.
                         marker_separation=0.008, first_id=305)
 
 # The floor reference board that defines the `arena` frame.
-FLOOR_BOARD = BoardSpec(name='floor', markers_x=2, markers_y=2, marker_length=0.05,
+FLOOR_BOARD = BoardSpec(name='floor', markers_x=2, markers_y=2, marker_length=0.08,
                         marker_separation=0.01, first_id=0)
 
 BOARDS = {board.name: board for board in (TORSO_BOARD, FLOOR_BOARD)}

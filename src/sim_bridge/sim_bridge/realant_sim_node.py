@@ -11,7 +11,8 @@ Timing modes:
 - lockstep: after each control step the simulation waits (up to
   `lockstep_timeout_s` of wall time) for the next joint command, then
   advances one control period. Every node runs on `/clock`, so a slow
-  learner or renderer slows time down instead of missing steps.
+  learner or renderer slows time down instead of missing steps. Time stays
+  at zero until some node publishes on `joint_commands`.
 - realtime: the simulation advances one control period per wall-clock
   period with whatever command arrived last, as the hardware does.
 
@@ -101,7 +102,9 @@ class RealAntSim(Node):
         truth_ns = '/sim' + (self.get_namespace() if self.get_namespace() != '/' else '/realant')
         self.truth_pose_pub = self.create_publisher(PoseStamped, truth_ns + '/ground_truth_pose', reliable)
         self.truth_twist_pub = self.create_publisher(TwistStamped, truth_ns + '/ground_truth_twist', reliable)
-        self.create_subscription(Float64MultiArray, 'joint_commands', self._on_command, reliable)
+        command_subscription = self.create_subscription(Float64MultiArray, 'joint_commands', self._on_command,
+                                                        reliable)
+        self.command_topic = command_subscription.topic_name
         self.create_service(Trigger, truth_ns + '/reset', self._on_reset)
 
         self._command = robot_spec.NEUTRAL_POSE.copy()
@@ -149,6 +152,10 @@ class RealAntSim(Node):
             self._measure_and_publish()
 
     def _wait_for_command(self):
+        if self.steps == 0:
+            self.get_logger().info('lockstep: waiting for a node to publish joint_commands')
+            while rclpy.ok() and self.count_publishers(self.command_topic) == 0:
+                time.sleep(0.05)
         deadline = time.monotonic() + self.lockstep_timeout
         while rclpy.ok() and time.monotonic() < deadline:
             if self._command_arrived.wait(0.05):

@@ -32,10 +32,15 @@ class CameraSettings:
     far: float = 3.0
 
     def intrinsics(self):
-        """3×3 K matching the renderer's projection (OpenCV pixel-centre convention)."""
+        """3×3 K matching the renderer's projection (OpenCV pixel-centre convention).
+
+        The principal point is where TinyRenderer actually puts the optical
+        axis: measured with boards at known poses, its image sits half a pixel
+        right of and half a pixel above the ideal ((w-1)/2, (h-1)/2).
+        """
         fy = (self.height / 2.0) / math.tan(math.radians(self.vertical_fov_deg) / 2.0)
-        return np.array([[fy, 0.0, (self.width - 1) / 2.0],
-                         [0.0, fy, (self.height - 1) / 2.0],
+        return np.array([[fy, 0.0, self.width / 2.0],
+                         [0.0, fy, self.height / 2.0 - 1.0],
                          [0.0, 0.0, 1.0]])
 
 

@@ -1,0 +1,295 @@
+"""Torso pose and velocity from camera images of the ArUco boards (no ROS here).
+
+Pipeline, one camera frame at a time:
+1. detect markers (OpenCV ≥ 4.7 `ArucoDetector`, sub-pixel corners), in a
+   region of interest around the torso board's last position when it is known;
+2. solve the pose of each board that is seen (`solvePnP` with SQPnP),
+   dropping fits with a large reprojection error;
+3. the floor board defines the `arena` frame; the camera does not move, so its
+   pose is averaged over frames (and re-learned if the camera is bumped);
+4. torso in arena = inv(T_cam_floor) · T_cam_torso_board · T_board_torso;
+5. outlier gate: a torso below the floor, or one that jumped further than it
+   could have moved since the last accepted frame, is rejected;
+6. smoothing by a local linear fit over the last few accepted frames,
+   evaluated at the newest one (no lag at constant velocity), and velocity
+   from the Theil–Sen slope (median of pairwise slopes), which a single bad
+   frame cannot throw off.
+"""
+import collections
+import math
+from dataclasses import dataclass, field
+from typing import Optional
+
+import cv2
+import numpy as np
+
+from graph_common import transforms as tf
+from realant_bringup.boards import BoardSpec
+
+
+@dataclass
+class EstimatorSettings:
+    board_to_torso: tuple = (0.0, 0.0, -0.0305)   # torso centre in the torso board's frame, m
+    max_reprojection_error_px: float = 2.0
+    min_height: float = -0.01                     # torso centre below this (m) = below the floor: rejected
+    max_speed: float = 1.5                        # m/s the torso can plausibly move
+    max_angular_speed: float = 12.0               # rad/s
+    jump_margin: float = 0.02                     # m, added to max_speed·dt
+    relock_after_rejections: int = 5              # accept again after this many rejections in a row
+    relock_after_gap_s: float = 0.5               # no accepted pose for this long: accept the next one
+    smoothing_window: int = 3                     # frames in the local linear fit (1 = raw)
+    velocity_window: int = 5                      # frames in the Theil–Sen velocity estimate
+    roi_margin_px: int = 40                       # regions of interest around the boards' last corners
+    floor_average_frames: int = 30                # floor-board poses averaged for the static camera
+    floor_moved_m: float = 0.01                   # floor pose this far from the average ...
+    floor_moved_frames: int = 10                  # ... this many frames in a row: the camera moved
+    floor_refresh_every: int = 5                  # look at the (static) floor board every N frames
+    threshold_windows: tuple = (7, 17, 10)        # adaptive threshold window sizes: min, max, step (px)
+
+
+@dataclass
+class BoardObservation:
+    T_cam_board: np.ndarray
+    reprojection_error_px: float
+    markers: int
+
+
+@dataclass
+class PoseEstimate:
+    stamp: float
+    position: np.ndarray                   # torso centre in arena, m
+    rotation: np.ndarray                   # 3×3, torso -> arena
+    linear_velocity: Optional[np.ndarray]  # m/s in arena (None until enough frames)
+    angular_velocity: Optional[np.ndarray]  # rad/s in arena
+
+
+@dataclass
+class FrameResult:
+    """What one frame gave: an estimate, or why there is none."""
+    estimate: Optional[PoseEstimate] = None
+    status: str = 'ok'   # ok | no_camera_info | no_floor | no_torso | rejected_<reason>
+    markers_seen: int = 0
+    detail: str = ''
+    counts: dict = field(default_factory=dict)
+
+
+class BoardDetector:
+    """Marker detection and per-board PnP."""
+
+    def __init__(self, boards, threshold_windows=(7, 17, 10), refine_corners: bool = True):
+        dictionaries = {board.dictionary for board in boards}
+        if len(dictionaries) != 1:
+            raise ValueError('all boards must share one ArUco dictionary')
+        params = cv2.aruco.DetectorParameters()
+        # Each adaptive-threshold window size is a full detection pass, and every
+        # candidate quad is matched against the whole dictionary: fewer windows
+        # is the main lever on detection time. (min, max, step) in pixels.
+        (params.adaptiveThreshWinSizeMin, params.adaptiveThreshWinSizeMax,
+         params.adaptiveThreshWinSizeStep) = (int(v) for v in threshold_windows)
+        if refine_corners:
+            params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+        self.detector = cv2.aruco.ArucoDetector(boards[0].aruco_dictionary(), params)
+        self.object_points = {board.name: board.board_object_points() for board in boards}
+
+    def detect(self, gray: np.ndarray, rois=None):
+        """Return {marker id: 4×2 corners} found in the regions (x0, y0, x1, y1), or the whole image.
+
+        An id seen more than once is ambiguous and dropped.
+        """
+        found, seen_twice = {}, set()
+        for x0, y0, x1, y1 in rois or [(0, 0, gray.shape[1], gray.shape[0])]:
+            corners, ids, _ = self.detector.detectMarkers(gray[y0:y1, x0:x1])
+            if ids is None:
+                continue
+            for marker_id, marker_corners in zip(ids.ravel().tolist(), corners):
+                if marker_id in found:
+                    seen_twice.add(marker_id)
+                found[marker_id] = marker_corners.reshape(4, 2).astype(np.float64) + (x0, y0)
+        for marker_id in seen_twice:
+            del found[marker_id]
+        return found
+
+    def solve(self, board_name: str, detections: dict, K: np.ndarray, D: np.ndarray) -> Optional[BoardObservation]:
+        """Pose of the board in the camera from its detected markers.
+
+        SQPnP finds the global optimum and takes about a third of a millisecond;
+        a Levenberg–Marquardt refinement after it cost three times that for no
+        measurable gain, and IPPE gave wrong poses for boards far off the
+        optical axis.
+        """
+        board_points = self.object_points[board_name]
+        ids = [i for i in detections if i in board_points]
+        if not ids:
+            return None
+        object_points = np.concatenate([board_points[i] for i in ids])
+        image_points = np.concatenate([detections[i] for i in ids])
+        ok, rvec, tvec = cv2.solvePnP(object_points, image_points, K, D, flags=cv2.SOLVEPNP_SQPNP)
+        if not ok:
+            return None
+        projected, _ = cv2.projectPoints(object_points, rvec, tvec, K, D)
+        error = float(np.sqrt(np.mean(np.sum((projected.reshape(-1, 2) - image_points) ** 2, axis=1))))
+        return BoardObservation(tf.make_transform(tf.rotvec_to_matrix(rvec), tvec), error, len(ids))
+
+
+class StaticFloor:
+    """The floor board's pose in the camera, averaged because the camera is fixed."""
+
+    def __init__(self, settings: EstimatorSettings):
+        self.settings = settings
+        self.samples = collections.deque(maxlen=settings.floor_average_frames)
+        self.moved_streak = 0
+        self.T_cam_floor: Optional[np.ndarray] = None
+
+    def update(self, observation: BoardObservation):
+        T = observation.T_cam_board
+        if self.T_cam_floor is not None and \
+                np.linalg.norm(T[:3, 3] - self.T_cam_floor[:3, 3]) > self.settings.floor_moved_m:
+            self.moved_streak += 1
+            if self.moved_streak < self.settings.floor_moved_frames:
+                return            # a bad frame, most likely
+            self.samples.clear()  # the camera was bumped: learn the floor anew
+        self.moved_streak = 0
+        self.samples.append(T)
+        self.T_cam_floor = _average_transforms(list(self.samples))
+
+
+def _average_transforms(transforms):
+    translation = np.mean([T[:3, 3] for T in transforms], axis=0)
+    quaternions = np.array([tf.matrix_to_quaternion(T[:3, :3]) for T in transforms])
+    quaternions *= np.sign(quaternions @ quaternions[0])[:, None]   # one hemisphere
+    mean_q = quaternions.mean(axis=0)
+    return tf.make_transform(tf.quaternion_to_matrix(mean_q / np.linalg.norm(mean_q)), translation)
+
+
+def theil_sen_slope(times: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Median of pairwise slopes, per column of `values` (robust to a bad sample)."""
+    i, j = np.triu_indices(len(times), k=1)
+    dt = times[j] - times[i]
+    keep = dt > 1e-9
+    slopes = (values[j[keep]] - values[i[keep]]) / dt[keep, None]
+    return np.median(slopes, axis=0)
+
+
+def linear_fit_at_end(times: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Least-squares line through (times, values), evaluated at the last time."""
+    if len(times) < 3:
+        return values[-1]
+    t = times - times[-1]
+    A = np.stack([np.ones_like(t), t], axis=1)
+    coefficients, *_ = np.linalg.lstsq(A, values, rcond=None)
+    return coefficients[0]
+
+
+class TorsoPoseEstimator:
+    """Frame in, torso pose (or the reason there is none) out."""
+
+    def __init__(self, torso_board: BoardSpec, floor_board: BoardSpec, settings: EstimatorSettings):
+        self.settings = settings
+        self.torso_board, self.floor_board = torso_board, floor_board
+        self.detector = BoardDetector([torso_board, floor_board], settings.threshold_windows)
+        self.floor = StaticFloor(settings)
+        self.T_board_torso = tf.make_transform(np.eye(3), settings.board_to_torso)
+        self.history = collections.deque(maxlen=max(settings.smoothing_window, settings.velocity_window))
+        self.rejected_streak = 0
+        self.frames = 0
+        self.last_corners = {}   # board name -> its markers' corners in the last frame it was seen
+        self.counts = collections.Counter()
+
+    def process(self, gray: np.ndarray, stamp: float, K: np.ndarray, D: np.ndarray) -> FrameResult:
+        self.frames += 1
+        result = self._process(gray, stamp, K, D)
+        self.counts[result.status] += 1
+        result.counts = dict(self.counts)
+        return result
+
+    def _rois(self, shape):
+        """Where to look: around the boards' last positions once both are known, else everywhere."""
+        torso, floor = self.last_corners.get(self.torso_board.name), self.last_corners.get(self.floor_board.name)
+        if torso is None or floor is None or self.floor.T_cam_floor is None:
+            return None
+        regions = [torso]
+        if self.frames % self.settings.floor_refresh_every == 0:
+            regions.append(floor)
+        margin, (h, w) = self.settings.roi_margin_px, shape
+        rois = []
+        for corners in regions:
+            x0, y0 = np.floor(corners.min(axis=0)).astype(int) - margin
+            x1, y1 = np.ceil(corners.max(axis=0)).astype(int) + margin
+            rois.append((max(0, x0), max(0, y0), min(w, x1), min(h, y1)))
+        return rois
+
+    def _corners(self, board, detections):
+        ids = [i for i in detections if i in self.detector.object_points[board.name]]
+        return np.concatenate([detections[i] for i in ids]) if ids else None
+
+    def _process(self, gray, stamp, K, D) -> FrameResult:
+        detections = self.detector.detect(gray, self._rois(gray.shape))
+        floor_observation = self.detector.solve(self.floor_board.name, detections, K, D)
+        if floor_observation is not None and \
+                floor_observation.reprojection_error_px <= self.settings.max_reprojection_error_px:
+            self.floor.update(floor_observation)
+            self.last_corners[self.floor_board.name] = self._corners(self.floor_board, detections)
+        if self.floor.T_cam_floor is None:
+            return FrameResult(status='no_floor', markers_seen=len(detections),
+                               detail='floor board not seen yet: the arena frame is unknown')
+
+        torso_observation = self.detector.solve(self.torso_board.name, detections, K, D)
+        if torso_observation is None:
+            self.last_corners.pop(self.torso_board.name, None)
+            return FrameResult(status='no_torso', markers_seen=len(detections), detail='torso board not seen')
+        if torso_observation.reprojection_error_px > self.settings.max_reprojection_error_px:
+            return FrameResult(status='rejected_reprojection', markers_seen=len(detections),
+                               detail=f'reprojection error {torso_observation.reprojection_error_px:.2f} px')
+        self.last_corners[self.torso_board.name] = self._corners(self.torso_board, detections)
+
+        T_arena_torso = tf.invert(self.floor.T_cam_floor) @ torso_observation.T_cam_board @ self.T_board_torso
+        position, rotation = T_arena_torso[:3, 3].copy(), T_arena_torso[:3, :3].copy()
+        reason = self._gate(stamp, position, rotation)
+        if reason:
+            return FrameResult(status='rejected_' + reason, markers_seen=len(detections),
+                               detail=f'torso at {np.round(position, 3).tolist()} rejected ({reason})')
+        self.history.append((stamp, position, rotation))
+        return FrameResult(estimate=self._smoothed(), markers_seen=len(detections))
+
+    def _gate(self, stamp, position, rotation) -> str:
+        s = self.settings
+        if position[2] < s.min_height:
+            return 'below_floor'
+        if not self.history:
+            return ''
+        last_stamp, last_position, last_rotation = self.history[-1]
+        dt = stamp - last_stamp
+        if dt <= 0:
+            return 'stale_stamp'
+        if dt > s.relock_after_gap_s or self.rejected_streak >= s.relock_after_rejections:
+            self.history.clear()   # start afresh rather than compare with a pose from long ago
+            self.rejected_streak = 0
+            return ''
+        jumped = np.linalg.norm(position - last_position) > s.max_speed * dt + s.jump_margin or \
+            tf.rotation_angle_between(last_rotation, rotation) > s.max_angular_speed * dt + 0.2
+        if jumped:
+            self.rejected_streak += 1
+            return 'jump'
+        self.rejected_streak = 0
+        return ''
+
+    def _smoothed(self) -> PoseEstimate:
+        s = self.settings
+        samples = list(self.history)
+        stamp, _, newest_rotation = samples[-1]
+        recent = samples[-s.smoothing_window:]
+        times = np.array([t for t, _, _ in recent])
+        position = linear_fit_at_end(times, np.array([p for _, p, _ in recent]))
+        # Orientation: small rotations relative to the newest frame, fitted like positions.
+        deltas = np.array([tf.matrix_to_rotvec(newest_rotation.T @ R) for _, _, R in recent])
+        rotation = newest_rotation @ tf.rotvec_to_matrix(linear_fit_at_end(times, deltas))
+
+        linear_velocity = angular_velocity = None
+        window = samples[-s.velocity_window:]
+        if len(window) >= 3:
+            times = np.array([t for t, _, _ in window])
+            linear_velocity = theil_sen_slope(times, np.array([p for _, p, _ in window]))
+            _, _, reference = window[len(window) // 2]
+            body_rotvecs = np.array([tf.matrix_to_rotvec(reference.T @ R) for _, _, R in window])
+            angular_velocity = reference @ theil_sen_slope(times, body_rotvecs)
+        return PoseEstimate(stamp, position, rotation, linear_velocity, angular_velocity)

@@ -1,0 +1,96 @@
+"""TD3: Twin Delayed Deep Deterministic policy gradient (Fujimoto et al., 2018).
+
+A deterministic actor mu(s) and two critics Q_1, Q_2 trained from the same
+replay buffer. TD3 adds three fixes to DDPG against the overestimation that
+a policy maximising a learned Q exploits:
+
+1. clipped double Q: the target takes the minimum of the two target critics;
+2. target policy smoothing: the target action gets clipped Gaussian noise,
+   so the critic cannot peak on one narrow action;
+3. delayed policy updates: the actor and the target networks move once per
+   `policy_delay` critic updates, after the critics have caught up.
+
+Exploration adds Gaussian noise N(0, exploration_noise) to mu(s).
+"""
+import copy
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+from rl_agents.base import OffPolicyAgent
+from rl_agents.networks import CriticEnsemble, DeterministicActor
+from rl_agents.replay_buffer import ReplayBatch
+from rl_agents.targets import bellman_target, polyak_update
+
+
+@dataclass
+class TD3Config:
+    hidden_sizes: tuple = (256, 256)   # hidden layers of the actor and of each critic
+    actor_lr: float = 3e-4             # Adam learning rate of the actor
+    critic_lr: float = 3e-4            # Adam learning rate of the critics
+    gamma: float = 0.99                # discount factor
+    tau: float = 0.005                 # Polyak averaging rate of the target networks
+    batch_size: int = 256              # transitions per gradient step
+    utd_ratio: int = 1                 # gradient steps per collected transition
+    policy_delay: int = 2              # critic updates per actor / target update
+    policy_noise: float = 0.2          # std of the target policy smoothing noise
+    noise_clip: float = 0.5            # the smoothing noise is clipped to [-noise_clip, noise_clip]
+    exploration_noise: float = 0.1     # std of the Gaussian noise added to actions when exploring
+
+
+class TD3(OffPolicyAgent):
+    name = 'td3'
+    _saved_attributes = ('actor', 'actor_target', 'critic', 'critic_target', 'actor_optimizer', 'critic_optimizer')
+
+    def __init__(self, obs_dim: int, action_dim: int, config: TD3Config | None = None, device=None):
+        super().__init__(obs_dim, action_dim, config or TD3Config(), device)
+        c = self.config
+        self.actor = DeterministicActor(obs_dim, action_dim, c.hidden_sizes).to(self.device)
+        self.critic = CriticEnsemble(2, obs_dim, action_dim, c.hidden_sizes).to(self.device)
+        self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=c.actor_lr)
+        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=c.critic_lr)
+
+    def _policy_action(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
+        action = self.actor(obs)
+        if not deterministic:
+            action = action + self.config.exploration_noise * torch.randn_like(action)
+        return action
+
+    @torch.no_grad()
+    def compute_critic_target(self, batch: ReplayBatch) -> torch.Tensor:
+        """y = r + gamma (1 - terminated) min_{i=1,2} Q'_i(s', clip(mu'(s') + eps, -1, 1)),
+        eps = clip(N(0, policy_noise), -noise_clip, noise_clip)."""
+        c = self.config
+        next_action = self.actor_target(batch.next_obs)
+        smoothing = (c.policy_noise * torch.randn_like(next_action)).clamp(-c.noise_clip, c.noise_clip)
+        next_action = (next_action + smoothing).clamp(-1.0, 1.0)
+        next_q = self.critic_target(batch.next_obs, next_action).min(dim=0).values   # [2, B] -> [B]
+        return bellman_target(batch.rewards, batch.terminated, next_q, c.gamma)
+
+    def _update_step(self, batch: ReplayBatch) -> dict:
+        c = self.config
+        # Critic loss: sum_i mean_B (Q_i(s, a) - y)^2, both critics towards the same target y.
+        y = self.compute_critic_target(batch)
+        q = self.critic(batch.obs, batch.actions)                                      # [2, B]
+        critic_loss = F.mse_loss(q, y.expand_as(q), reduction='none').mean(dim=1).sum()
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_optimizer.step()
+        metrics = {'critic_loss': critic_loss, 'q_mean': q.mean()}
+
+        if (self.num_updates + 1) % c.policy_delay == 0:
+            # Actor loss: -mean_B Q_1(s, mu(s)), the deterministic policy gradient through critic 1.
+            self._set_requires_grad(self.critic, False)
+            actor_loss = self.critic(batch.obs, self.actor(batch.obs))[0].mean()
+            self._set_requires_grad(self.critic, True)
+            self.actor_optimizer.zero_grad(set_to_none=True)
+            actor_loss.backward()
+            self.actor_optimizer.step()
+            # Targets trail the online networks: theta' <- (1 - tau) theta' + tau theta.
+            polyak_update(self.actor, self.actor_target, c.tau)
+            polyak_update(self.critic, self.critic_target, c.tau)
+            metrics['actor_loss'] = actor_loss
+        return metrics
