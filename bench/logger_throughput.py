@@ -18,11 +18,12 @@ counts, by sequence number, what was recorded. "dropped" is published minus
 recorded, whatever the cause: best-effort DDS delivery or the logger's full
 writer queue, which the logger reports in /diagnostics (logger_queue_dropped).
 
-Fast DDS's default shared-memory segment (512 KiB) is smaller than one
-640×480 rgb8 frame (900 KiB); best-effort frames then travel as UDP fragments
-and many are lost on a loaded machine, before the logger ever sees them.
-`--shm-segment-mb 16` runs both processes with a Fast DDS XML profile whose
-SHM transport has a 16 MiB segment, to tell transport loss from logger loss.
+Transport: tools/with_env loads the project's Fast DDS profile
+(src/graph_common/config/fastdds_profile.xml, 16 MiB shared-memory segments).
+`--fastdds-defaults` runs both processes without it: the default 512 KiB
+segment cannot hold one 640×480 rgb8 frame (900 KiB), frames then travel as
+UDP fragments and many are lost before the logger ever sees them. The JSON
+says which profile was in use.
 
 Prints ONE JSON line on stdout (progress goes to stderr). The machine's CPUs
 are shared: numbers vary with the load; the JSON says how many CPUs there were.
@@ -70,32 +71,6 @@ def acquire_domain():
     raise RuntimeError('no free ROS_DOMAIN_ID')
 
 
-FASTDDS_SHM_PROFILE = '''<?xml version="1.0" encoding="UTF-8" ?>
-<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
-  <transport_descriptors>
-    <transport_descriptor>
-      <transport_id>shm_large_segment</transport_id>
-      <type>SHM</type>
-      <segment_size>{segment_bytes}</segment_size>
-    </transport_descriptor>
-    <transport_descriptor>
-      <transport_id>udp</transport_id>
-      <type>UDPv4</type>
-    </transport_descriptor>
-  </transport_descriptors>
-  <participant profile_name="large_shm_segment" is_default_profile="true">
-    <rtps>
-      <userTransports>
-        <transport_id>shm_large_segment</transport_id>
-        <transport_id>udp</transport_id>
-      </userTransports>
-      <useBuiltinTransports>false</useBuiltinTransports>
-    </rtps>
-  </participant>
-</profiles>
-'''
-
-
 def status_message(episode, step, phase):
     status = DiagnosticStatus(name='episode', message=phase)
     ended = phase == 'terminated'
@@ -122,10 +97,10 @@ class Publisher:
         self.executor.add_node(self.node)
         self.spinner = threading.Thread(target=self.executor.spin, daemon=True)
         self.spinner.start()
-        # A few noise frames (incompressible: the worst case for the writer), built once.
+        # Noise frames (incompressible: the worst case for the writer), built once.
         rng = np.random.default_rng(0)
         self.frames = []
-        for _ in range(4):
+        for _ in range(8):  # 8 × 0.9 MB: no frame repeats within one 4 MiB chunk
             frame = Image(height=HEIGHT, width=WIDTH, encoding='rgb8', step=WIDTH * 3)
             frame.data = rng.integers(0, 256, WIDTH * HEIGHT * 3, dtype=np.uint8).tobytes()
             self.frames.append(frame)
@@ -232,8 +207,8 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--seconds', type=float, default=15.0, help='duration of each phase')
     parser.add_argument('--keep', action='store_true', help='keep the MCAP files (their folder is printed)')
-    parser.add_argument('--shm-segment-mb', type=float, default=0.0,
-                        help='run with a Fast DDS profile whose SHM segment has this size (0: the defaults)')
+    parser.add_argument('--fastdds-defaults', action='store_true',
+                        help="run without the project's Fast DDS profile (default transports)")
     args = parser.parse_args()
 
     domain_id, domain_lock = acquire_domain()
@@ -241,11 +216,9 @@ def main():
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     output_dir = Path(tempfile.mkdtemp(prefix='logger_bench_'))
     log_path = output_dir / 'episode_logger.log'
-    if args.shm_segment_mb > 0:
-        # Set before this process creates its participant; the logger inherits it.
-        profile = output_dir / 'fastdds_large_shm.xml'
-        profile.write_text(FASTDDS_SHM_PROFILE.format(segment_bytes=int(args.shm_segment_mb * 1024 * 1024)))
-        os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(profile)
+    if args.fastdds_defaults:
+        # Before this process creates its participant; the logger inherits the environment.
+        os.environ.pop('FASTRTPS_DEFAULT_PROFILES_FILE', None)
     logger = subprocess.Popen(
         ['ros2run', 'graph_common', 'episode_logger', '--ros-args', '-r', f'__ns:={NAMESPACE}',
          '-p', f'output_dir:={output_dir}', '-p', 'run_id:=bench', '-p', 'discovery_period:=0.2',
@@ -274,7 +247,7 @@ def main():
         results.update({
             'image': f'{WIDTH}x{HEIGHT} rgb8 ({WIDTH * HEIGHT * 3} B, noise)',
             'small_topics': ['joint_states', 'pose', 'twist', 'episode_status'],
-            'fastdds_shm_segment_mb': args.shm_segment_mb or 'default (0.5)',
+            'fastdds_profile': os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE', 'none (Fast DDS defaults)'),
             'cpus': os.cpu_count(),
             'loadavg_1min': round(os.getloadavg()[0], 2),
         })

@@ -220,7 +220,7 @@ class EpisodeRecorder:
         self._thread = threading.Thread(target=self._run, name='episode_writer', daemon=True)
         self._closed = False
 
-        # counters: written by the writer thread, read by stats() (ints: atomic enough under the GIL)
+        # counters, read by stats(); `dropped` is counted by both threads, under the condition's lock
         self.dropped = 0
         self.written_messages = 0
         self.written_bytes = 0
@@ -245,7 +245,7 @@ class EpisodeRecorder:
         self._thread.start()
 
     def add_topic(self, record: TopicRecord):
-        """Announce (or update) a topic; files opened from now on register it."""
+        """Announce (or update) a topic: its channel is registered with the record current at its first message."""
         self._put(_Item('topic', topic=record.topic, record=record), always=True)
 
     def submit_message(self, topic: str, data: bytes, log_time: int, publish_time: int,
@@ -301,6 +301,10 @@ class EpisodeRecorder:
 
     # ---- writer thread -------------------------------------------------------------------
 
+    def _count_dropped(self):
+        with self._condition:
+            self.dropped += 1
+
     def _run(self):
         while True:
             with self._condition:
@@ -318,7 +322,7 @@ class EpisodeRecorder:
                     self._write_message(item)
             except Exception as error:  # disk full, permissions, ...: report, keep the node alive
                 self.write_errors += 1
-                self.dropped += 1
+                self._count_dropped()
                 self.log_error(f'writing {item.topic} to {self._file.path if self._file else self.run_dir} '
                                f'failed: {error!r}; this episode file is abandoned')
                 if self._file is not None:
@@ -328,7 +332,7 @@ class EpisodeRecorder:
     def _write_message(self, item: _Item):
         record = self._topics.get(item.topic)
         if record is None:
-            self.dropped += 1
+            self._count_dropped()
             self.log_error(f'message on {item.topic} before its topic was announced; dropped')
             return
         if self._file is None:

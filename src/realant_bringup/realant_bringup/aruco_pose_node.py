@@ -23,6 +23,7 @@ from sensor_msgs.msg import CameraInfo, Image
 from graph_common import transforms as tf
 from graph_common.image_conversion import image_to_numpy
 from graph_common.parameters import described
+from graph_common.throttled_log import ThrottledLog
 from realant_bringup.boards import BOARDS
 from realant_bringup.pose_estimation import EstimatorSettings, TorsoPoseEstimator
 
@@ -78,6 +79,7 @@ class ArucoPose(Node):
             threshold_windows=tuple(get('threshold_windows')))
         self.estimator = TorsoPoseEstimator(BOARDS[get('torso_board')], BOARDS[get('floor_board')], settings)
         self.arena_frame = get('arena_frame')
+        self.log = ThrottledLog(self.get_logger())
 
         self.camera = None          # (K, D) from the last valid camera_info
         self.camera_size = None     # (width, height) of that camera_info
@@ -102,7 +104,7 @@ class ArucoPose(Node):
             self.camera_size = (info.width, info.height)
         except ValueError as error:
             self.bad_input['camera_info'] += 1
-            self.get_logger().error(f'ignoring camera_info: {error}', throttle_duration_sec=5.0)
+            self.log.error(f'ignoring camera_info: {error}')
 
     def _on_image(self, msg: Image):
         received = time.perf_counter()
@@ -114,7 +116,7 @@ class ArucoPose(Node):
             image = image_to_numpy(msg)
         except ValueError as error:
             self.bad_input['image'] += 1
-            self.get_logger().error(f'ignoring image: {error}', throttle_duration_sec=5.0)
+            self.log.error(f'ignoring image: {error}')
             return
         if image.ndim == 3:
             gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY if msg.encoding.startswith('bgr') else cv2.COLOR_RGB2GRAY)
@@ -122,15 +124,14 @@ class ArucoPose(Node):
             gray = image if image.dtype == np.uint8 else (image >> 8).astype(np.uint8)
         if (msg.width, msg.height) != self.camera_size:
             self.bad_input['image_size'] += 1
-            self.get_logger().error(f'ignoring image: image.width×height {msg.width}×{msg.height} differs from '
-                                    f'camera_info {self.camera_size[0]}×{self.camera_size[1]}',
-                                    throttle_duration_sec=5.0)
+            self.log.error(f'ignoring image: image.width×height {msg.width}×{msg.height} differs from '
+                           f'camera_info {self.camera_size[0]}×{self.camera_size[1]}')
             return
         stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         result = self.estimator.process(gray, stamp, *self.camera)
         if result.estimate is None:
             if result.status != self.last_status:
-                self.get_logger().warn(f'no pose: {result.detail}', throttle_duration_sec=2.0)
+                self.log.warn(f'no pose: {result.detail}')
             self.last_status = result.status
             return
         self.last_status = 'tracking'

@@ -35,6 +35,7 @@ class EstimatorSettings:
     max_speed: float = 1.5                        # m/s the torso can plausibly move
     max_angular_speed: float = 12.0               # rad/s
     jump_margin: float = 0.02                     # m, added to max_speed·dt
+    turn_margin: float = 0.2                      # rad, added to max_angular_speed·dt
     relock_after_rejections: int = 5              # accept again after this many rejections in a row
     relock_after_gap_s: float = 0.5               # no accepted pose for this long: accept the next one
     smoothing_window: int = 3                     # frames in the local linear fit (1 = raw)
@@ -180,6 +181,49 @@ def linear_fit_at_end(times: np.ndarray, values: np.ndarray) -> np.ndarray:
     return coefficients[0]
 
 
+class OutlierGate:
+    """Accepts or rejects each new torso pose against the last accepted one.
+
+    Rejected: a torso below the floor, a stamp not newer than the last one,
+    and a jump further than the torso could have moved in the time between.
+    After `relock_after_rejections` rejections in a row, or a gap longer
+    than `relock_after_gap_s`, the next pose is accepted as a fresh start
+    (the robot really did move, or tracking was lost for a while).
+    """
+
+    def __init__(self, settings: EstimatorSettings):
+        self.settings = settings
+        self.last = None            # (stamp, position, rotation) of the last accepted pose
+        self.rejected_streak = 0
+        self.fresh_start = True     # the last accepted pose was not compared with an earlier one
+
+    def check(self, stamp: float, position: np.ndarray, rotation: np.ndarray) -> str:
+        """'' if the pose is accepted (it becomes the reference), else the reason it is rejected."""
+        s = self.settings
+        if position[2] < s.min_height:
+            return self._reject('below_floor')
+        fresh = self.last is None
+        if not fresh:
+            last_stamp, last_position, last_rotation = self.last
+            dt = stamp - last_stamp
+            if dt <= 0:
+                return self._reject('stale_stamp')
+            fresh = dt > s.relock_after_gap_s or self.rejected_streak >= s.relock_after_rejections
+            if not fresh:
+                moved = np.linalg.norm(position - last_position)
+                turned = tf.rotation_angle_between(last_rotation, rotation)
+                if moved > s.max_speed * dt + s.jump_margin or turned > s.max_angular_speed * dt + s.turn_margin:
+                    return self._reject('jump')
+        self.rejected_streak = 0
+        self.fresh_start = fresh
+        self.last = (stamp, position, rotation)
+        return ''
+
+    def _reject(self, reason: str) -> str:
+        self.rejected_streak += 1
+        return reason
+
+
 class TorsoPoseEstimator:
     """Frame in, torso pose (or the reason there is none) out."""
 
@@ -190,7 +234,7 @@ class TorsoPoseEstimator:
         self.floor = StaticFloor(settings)
         self.T_board_torso = tf.make_transform(np.eye(3), settings.board_to_torso)
         self.history = collections.deque(maxlen=max(settings.smoothing_window, settings.velocity_window))
-        self.rejected_streak = 0
+        self.gate = OutlierGate(settings)
         self.frames = 0
         self.last_corners = {}   # board name -> its markers' corners in the last frame it was seen
         self.counts = collections.Counter()
@@ -244,34 +288,14 @@ class TorsoPoseEstimator:
 
         T_arena_torso = tf.invert(self.floor.T_cam_floor) @ torso_observation.T_cam_board @ self.T_board_torso
         position, rotation = T_arena_torso[:3, 3].copy(), T_arena_torso[:3, :3].copy()
-        reason = self._gate(stamp, position, rotation)
+        reason = self.gate.check(stamp, position, rotation)
         if reason:
             return FrameResult(status='rejected_' + reason, markers_seen=len(detections),
                                detail=f'torso at {np.round(position, 3).tolist()} rejected ({reason})')
+        if self.gate.fresh_start:
+            self.history.clear()   # never smooth across a relock or a tracking gap
         self.history.append((stamp, position, rotation))
         return FrameResult(estimate=self._smoothed(), markers_seen=len(detections))
-
-    def _gate(self, stamp, position, rotation) -> str:
-        s = self.settings
-        if position[2] < s.min_height:
-            return 'below_floor'
-        if not self.history:
-            return ''
-        last_stamp, last_position, last_rotation = self.history[-1]
-        dt = stamp - last_stamp
-        if dt <= 0:
-            return 'stale_stamp'
-        if dt > s.relock_after_gap_s or self.rejected_streak >= s.relock_after_rejections:
-            self.history.clear()   # start afresh rather than compare with a pose from long ago
-            self.rejected_streak = 0
-            return ''
-        jumped = np.linalg.norm(position - last_position) > s.max_speed * dt + s.jump_margin or \
-            tf.rotation_angle_between(last_rotation, rotation) > s.max_angular_speed * dt + 0.2
-        if jumped:
-            self.rejected_streak += 1
-            return 'jump'
-        self.rejected_streak = 0
-        return ''
 
     def _smoothed(self) -> PoseEstimate:
         s = self.settings

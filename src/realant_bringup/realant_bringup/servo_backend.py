@@ -17,6 +17,8 @@ A back-end is used from one thread only (the node's I/O thread), so it needs
 no locks; everything on it may block for a bounded time, never forever.
 """
 import abc
+import math
+import time
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -27,6 +29,7 @@ import numpy as np
 SPEED_UNIT_RPM = 0.111
 LOAD_UNIT_FRACTION = 0.001
 DIRECTION_BIT = 1 << 10
+PROBLEM_LOG_PERIOD_S = 2.0
 
 # The status packet's error byte (Protocol 1.0), bit -> what the servo says is wrong.
 HARDWARE_ERROR_BITS = {
@@ -99,6 +102,7 @@ class ServoBackend(abc.ABC):
         self.logger = logger
         self.now_ns = now_ns
         self.counters = BackendCounters(servo_failures={i: 0 for i in self.servo_ids})
+        self._last_logged = {}
 
     @abc.abstractmethod
     def connect(self):
@@ -120,7 +124,14 @@ class ServoBackend(abc.ABC):
     def close(self):
         """Release the port; never raises."""
 
-    def _problem(self, message: str, throttle_s: float = 2.0):
-        """Record a problem for diagnostics and log it (throttled: garbage can arrive 50 times a second)."""
+    def _problem(self, kind: str, message: str):
+        """Record a problem for diagnostics and log it, at most once per PROBLEM_LOG_PERIOD_S per kind.
+
+        Garbage can arrive 50 times a second: /diagnostics counts every problem and shows
+        the last, the log gets a sample of each kind.
+        """
         self.counters.last_problem = message
-        self.logger.warning(message, throttle_duration_sec=throttle_s)
+        now = time.monotonic()
+        if now - self._last_logged.get(kind, -math.inf) >= PROBLEM_LOG_PERIOD_S:
+            self._last_logged[kind] = now
+            self.logger.warning(message)

@@ -29,6 +29,7 @@ Baud: the SDK sets 1 Mbps through pyserial, which Linux supports as the
 standard B1000000 (no custom-divisor ioctl), and a pseudo-terminal accepts
 it, which is how the tests' fake bus is reached.
 """
+import termios
 from typing import Optional
 
 import numpy as np
@@ -76,7 +77,7 @@ class DynamixelBackend(ServoBackend):
             if not port_handler.setBaudRate(self.baudrate):
                 raise BackendError(f"dynamixel-sdk refuses baud rate {self.baudrate} for '{self.port}' "
                                    f'(use one of the standard rates, e.g. 1000000)')
-        except (serial.SerialException, OSError, ValueError) as error:
+        except (serial.SerialException, OSError, ValueError, termios.error) as error:
             raise BackendError(f"cannot open Dynamixel adapter port '{self.port}': {error}") from error
         self.port_handler = port_handler
         self._bus_silent = False
@@ -104,8 +105,9 @@ class DynamixelBackend(ServoBackend):
             raise BackendError(f"Dynamixel adapter port '{self.port}' is not open")
         try:
             return function(self.port_handler, *args)
-        except (serial.SerialException, OSError, TypeError) as error:
-            # TypeError: the SDK indexes a read that returned None from a closed port.
+        except (serial.SerialException, OSError, TypeError, termios.error) as error:
+            # termios.error: the SDK flushes the input (tcflush) before each packet, which an
+            # unplugged adapter fails; TypeError: the SDK indexes a read from a closed port.
             self.counters.serial_errors += 1
             raise BackendError(f"Dynamixel adapter port '{self.port}' failed: {error}") from error
 
@@ -117,7 +119,7 @@ class DynamixelBackend(ServoBackend):
         result = self._call(lambda _port: group.txPacket())
         if result != sdk.COMM_SUCCESS:
             self.counters.serial_errors += 1
-            self._problem(f'SYNC_WRITE to address {address} on {self.port} failed: '
+            self._problem('write', f'SYNC_WRITE to address {address} on {self.port} failed: '
                           f'{self.packet_handler.getTxRxResult(result)}')
 
     def write_goals(self, goal_units):
@@ -138,7 +140,8 @@ class DynamixelBackend(ServoBackend):
             if result != sdk.COMM_SUCCESS or len(data) != READ_LENGTH:
                 self.counters.serial_errors += 1
                 self.counters.servo_failures[servo_id] = self.counters.servo_failures.get(servo_id, 0) + 1
-                self._problem(f'servo id {servo_id} on {self.port}: {self.packet_handler.getTxRxResult(result)}')
+                self._problem(f'read {servo_id}',
+                              f'servo id {servo_id} on {self.port}: {self.packet_handler.getTxRxResult(result)}')
                 if index == 0 and self._bus_silent:
                     return None   # still silent: skip the other seven timeouts
                 continue
@@ -146,8 +149,8 @@ class DynamixelBackend(ServoBackend):
             error_bits[index] = error
             answered[index] = True
             if error:
-                self._problem(f'servo id {servo_id} reports a hardware error: {describe_error_bits(error)}',
-                              throttle_s=5.0)
+                self._problem(f'error {servo_id}',
+                              f'servo id {servo_id} reports a hardware error: {describe_error_bits(error)}')
         end_ns = self.now_ns()
         self._bus_silent = not answered.any()
         if not answered.all():
@@ -170,6 +173,6 @@ class DynamixelBackend(ServoBackend):
         if self.port_handler is not None and self.port_handler.ser is not None:
             try:
                 self.port_handler.closePort()
-            except (serial.SerialException, OSError):
+            except (serial.SerialException, OSError, termios.error):
                 pass
         self.port_handler = None

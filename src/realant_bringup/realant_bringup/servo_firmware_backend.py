@@ -35,6 +35,7 @@ velocities are differences over the firmware's clock rather than the host's
 arrival jitter.
 """
 import re
+import termios
 from typing import Optional
 
 import numpy as np
@@ -79,11 +80,11 @@ class FirmwareBackend(ServoBackend):
             # exclusive: a second program on the same board would interleave commands.
             self.serial = serial.Serial(self.port, self.baudrate, timeout=READ_SLICE_S, write_timeout=0.5,
                                         exclusive=True)
-        except (serial.SerialException, OSError, ValueError) as error:
-            self.serial = None
+            self.serial.reset_input_buffer()
+        except (serial.SerialException, OSError, ValueError, termios.error) as error:
+            self.close()
             raise BackendError(f"cannot open RealAnt firmware port '{self.port}': {error}") from error
         self._buffer.clear()
-        self.serial.reset_input_buffer()
 
     def write_goals(self, goal_units):
         self._write(format_goal_line(self.servo_ids, goal_units))
@@ -116,7 +117,8 @@ class FirmwareBackend(ServoBackend):
                 continue
             if len(self._buffer) > MAX_LINE_BYTES:
                 self.counters.parse_errors += 1
-                self._problem(f'discarded {len(self._buffer)} bytes without a line end from {self.port} (garbage?)')
+                self._problem('garbage', f'discarded {len(self._buffer)} bytes without a line end '
+                                         f'from {self.port} (garbage?)')
                 self._buffer.clear()
             if self.now_ns() >= deadline:
                 return None
@@ -134,7 +136,7 @@ class FirmwareBackend(ServoBackend):
             line = raw.decode('ascii').strip()
         except UnicodeDecodeError:
             self.counters.parse_errors += 1
-            self._problem(f'non-ASCII bytes in a line from {self.port}: {raw[:40]!r}')
+            self._problem('garbage', f'non-ASCII bytes in a line from {self.port}: {raw[:40]!r}')
             return None
         if not line:
             return None
@@ -150,26 +152,26 @@ class FirmwareBackend(ServoBackend):
                     if mask & (1 << column):
                         servo_id = column + 1
                         self.counters.servo_failures[servo_id] = self.counters.servo_failures.get(servo_id, 0) + 1
-            self._problem(f'RealAnt firmware reports: {line}')
+            self._problem('firmware', f'RealAnt firmware reports: {line}')
             return None
         if line.startswith('- ') or line.startswith('RealAnt says hello'):
             return None   # command echoes, confirmations, the boot greeting
         self.counters.parse_errors += 1
-        self._problem(f'unrecognised line from {self.port}: {line[:60]!r}')
+        self._problem('garbage', f'unrecognised line from {self.port}: {line[:60]!r}')
         return None
 
     def _parse_meas(self, line: str, stamp_ns: int) -> Optional[ServoFeedback]:
         fields = line.split()
         if fields[0] != 'meas' or len(fields) != MEAS_FIELDS:
             self.counters.parse_errors += 1
-            self._problem(f'meas line from {self.port} with {len(fields) - 1} values, expected {MEAS_FIELDS - 1} '
-                          f'(cut short or garbled): {line[:60]!r}')
+            self._problem('meas', f'meas line from {self.port} with {len(fields) - 1} values, '
+                                  f'expected {MEAS_FIELDS - 1} (cut short or garbled): {line[:60]!r}')
             return None
         try:
             values = np.array([int(v) for v in fields[1:]], dtype=np.int64)
         except ValueError:
             self.counters.parse_errors += 1
-            self._problem(f'meas line from {self.port} with a non-integer value: {line[:60]!r}')
+            self._problem('meas', f'meas line from {self.port} with a non-integer value: {line[:60]!r}')
             return None
         millis = values[0]
         positions = values[1:1 + NUM_SERVOS]
@@ -177,7 +179,7 @@ class FirmwareBackend(ServoBackend):
         temperatures = values[1 + 2 * NUM_SERVOS + 4:]
         if millis < 0 or (positions < 0).any() or (positions > 1023).any():
             self.counters.parse_errors += 1
-            self._problem(f'meas line from {self.port} with values out of range: {line[:60]!r}')
+            self._problem('meas', f'meas line from {self.port} with values out of range: {line[:60]!r}')
             return None
         return ServoFeedback(
             stamp_ns=stamp_ns,
@@ -191,6 +193,6 @@ class FirmwareBackend(ServoBackend):
         if self.serial is not None:
             try:
                 self.serial.close()
-            except (serial.SerialException, OSError):
+            except (serial.SerialException, OSError, termios.error):
                 pass
         self.serial = None

@@ -40,6 +40,11 @@ def config_from_dict(config_cls, values: dict | None):
     return config_cls(**values)
 
 
+def adam(parameters, lr: float) -> torch.optim.Adam:
+    """Adam with PyTorch's fused implementation: one kernel for all tensors, on CPU and CUDA alike."""
+    return torch.optim.Adam(parameters, lr=lr, fused=True)
+
+
 class OffPolicyAgent:
     """Base class: acting on numpy arrays, the update loop, metrics and saved state."""
 

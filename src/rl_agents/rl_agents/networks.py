@@ -124,7 +124,7 @@ class CriticEnsemble(nn.Module):
         """Q values [len(members) or N, B] for a batch obs [B, obs_dim], action [B, action_dim]."""
         x = torch.cat([obs, action], dim=-1)
         for layer in self.layers[:-1]:
-            x = F.relu(layer(x, members))
+            x = F.relu(layer(x, members), inplace=True)   # in place: baddbmm does not keep its output
         return self.layers[-1](x, members).squeeze(-1)
 
     def member(self, i: int) -> nn.Sequential:

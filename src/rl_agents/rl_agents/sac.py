@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-from rl_agents.base import OffPolicyAgent
+from rl_agents.base import OffPolicyAgent, adam
 from rl_agents.networks import CriticEnsemble, EntropyTemperature, SquashedGaussianActor
 from rl_agents.replay_buffer import ReplayBatch
 from rl_agents.targets import bellman_target, polyak_update
@@ -58,9 +58,9 @@ class SAC(OffPolicyAgent):
         self.critic = CriticEnsemble(c.num_critics, obs_dim, action_dim, c.hidden_sizes).to(self.device)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.temperature = EntropyTemperature(c.initial_alpha).to(self.device)
-        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=c.actor_lr)
-        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=c.critic_lr)
-        self.alpha_optimizer = torch.optim.Adam(self.temperature.parameters(), lr=c.alpha_lr)
+        self.actor_optimizer = adam(self.actor.parameters(), lr=c.actor_lr)
+        self.critic_optimizer = adam(self.critic.parameters(), lr=c.critic_lr)
+        self.alpha_optimizer = adam(self.temperature.parameters(), lr=c.alpha_lr)
 
     @staticmethod
     def _default_config():

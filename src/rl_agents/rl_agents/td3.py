@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-from rl_agents.base import OffPolicyAgent
+from rl_agents.base import OffPolicyAgent, adam
 from rl_agents.networks import CriticEnsemble, DeterministicActor
 from rl_agents.replay_buffer import ReplayBatch
 from rl_agents.targets import bellman_target, polyak_update
@@ -50,8 +50,8 @@ class TD3(OffPolicyAgent):
         self.critic = CriticEnsemble(2, obs_dim, action_dim, c.hidden_sizes).to(self.device)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
-        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=c.actor_lr)
-        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=c.critic_lr)
+        self.actor_optimizer = adam(self.actor.parameters(), lr=c.actor_lr)
+        self.critic_optimizer = adam(self.critic.parameters(), lr=c.critic_lr)
 
     def _policy_action(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
         action = self.actor(obs)
@@ -84,7 +84,7 @@ class TD3(OffPolicyAgent):
         if (self.num_updates + 1) % c.policy_delay == 0:
             # Actor loss: -mean_B Q_1(s, mu(s)), the deterministic policy gradient through critic 1.
             self._set_requires_grad(self.critic, False)
-            actor_loss = self.critic(batch.obs, self.actor(batch.obs))[0].mean()
+            actor_loss = -self.critic(batch.obs, self.actor(batch.obs))[0].mean()
             self._set_requires_grad(self.critic, True)
             self.actor_optimizer.zero_grad(set_to_none=True)
             actor_loss.backward()

@@ -38,6 +38,7 @@ from std_srvs.srv import Trigger
 from graph_common.image_conversion import numpy_to_image
 from graph_common.parameters import described as _doc
 from graph_common.spinning import BackgroundSpinner
+from graph_common.throttled_log import ThrottledLog
 from realant_bringup import robot_spec
 from sim_bridge.ax12_servo import AX12Parameters
 from sim_bridge.realant_world import CameraSettings, RealAntWorld, WorldSettings
@@ -82,6 +83,7 @@ class RealAntSim(Node):
         self.image_noise = get('image_noise_std')
         self.camera_frame_id = get('camera_frame_id')
         self.rng = np.random.default_rng(get('seed'))
+        self.log = ThrottledLog(self.get_logger())
         camera = CameraSettings(width=get('camera_width'), height=get('camera_height'),
                                 vertical_fov_deg=get('camera_vertical_fov_deg'),
                                 position=tuple(get('camera_position')))
@@ -121,7 +123,7 @@ class RealAntSim(Node):
         try:
             goals = robot_spec.validate_joint_vector(msg.data, 'joint_commands.data')
         except ValueError as error:
-            self.get_logger().error(f'rejected command: {error}')
+            self.log.error(f'rejected command: {error}')
             return
         with self._command_lock:
             self._command = goals

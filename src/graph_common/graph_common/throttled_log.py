@@ -1,0 +1,30 @@
+"""Logging bad input without flooding the log or hiding a new problem.
+
+rclpy's `throttle_duration_sec` throttles per call site: after one bad image,
+a different fault in the next image would be silenced too. This logs each
+distinct message at once, and repeats of it at most every `period_s`, with a
+count of how many were held back.
+"""
+import time
+
+
+class ThrottledLog:
+    def __init__(self, logger, period_s: float = 5.0):
+        self.logger = logger
+        self.period_s = period_s
+        self._last = {}      # message -> (time logged, repeats since)
+
+    def error(self, message: str):
+        self._log(self.logger.error, message)
+
+    def warn(self, message: str):
+        self._log(self.logger.warning, message)
+
+    def _log(self, log, message):
+        now = time.monotonic()
+        logged_at, repeats = self._last.get(message, (None, 0))
+        if logged_at is None or now - logged_at >= self.period_s:
+            log(message if not repeats else f'{message} (and {repeats} more times)')
+            self._last[message] = (now, 0)
+        else:
+            self._last[message] = (logged_at, repeats + 1)

@@ -1,0 +1,155 @@
+"""Rendered markers, the torso pose estimator and its outlier rejection (no ROS)."""
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from graph_common import transforms as tf
+from realant_bringup.boards import FLOOR_BOARD, TORSO_BOARD
+from realant_bringup.pose_estimation import (BoardDetector, EstimatorSettings, OutlierGate, TorsoPoseEstimator,
+                                             theil_sen_slope)
+from realant_bringup.scripted_gait_node import trot
+from sim_bridge.realant_world import RealAntWorld
+
+D = np.zeros(5)
+
+
+@pytest.fixture(scope='module')
+def world():
+    w = RealAntWorld()
+    yield w
+    w.close()
+
+
+def gray(world):
+    return cv2.cvtColor(world.render(), cv2.COLOR_RGB2GRAY)
+
+
+def camera_from_arena(world):
+    """T_cam_arena of the sim camera: above the start, looking down, image right = +x."""
+    eye = np.asarray(world.camera.position)
+    R = np.diag([1.0, -1.0, -1.0])
+    return tf.make_transform(R, -R @ eye)
+
+
+def test_rendered_boards_are_detected_with_exactly_their_ids(world):
+    world.reset()
+    world.step(0.2)
+    detections = BoardDetector([TORSO_BOARD, FLOOR_BOARD]).detect(gray(world))
+    assert sorted(detections) == sorted([*TORSO_BOARD.ids, *FLOOR_BOARD.ids])
+
+
+def test_solvepnp_on_rendered_torso_board_matches_ground_truth(world):
+    detector = BoardDetector([TORSO_BOARD, FLOOR_BOARD])
+    rng = np.random.default_rng(4)
+    for _ in range(8):
+        x, y, yaw = rng.uniform(0.15, 0.45), rng.uniform(-0.15, 0.15), rng.uniform(-math.pi, math.pi)
+        world.reset(position=(x, y), yaw=yaw)
+        world.step(0.3)
+        observation = detector.solve('torso', detector.detect(gray(world)), world.camera.intrinsics(), D)
+        assert observation is not None and observation.markers == 4
+        position, orientation, _, _ = world.torso_pose()
+        board_in_arena = position + tf.quaternion_to_matrix(orientation) @ np.array([0, 0, 0.0305])
+        expected = (camera_from_arena(world) @ np.append(board_in_arena, 1.0))[:3]
+        error = observation.T_cam_board[:3, 3] - expected
+        # 3.6 cm markers are ~22 px wide at 640×480: depth (z) is the weak axis, a few mm per frame.
+        assert np.linalg.norm(error[:2]) < 0.002 and abs(error[2]) < 0.008
+
+
+def walk_and_estimate(world, estimator, steps, corrupt=None):
+    """Run the trot, estimating every frame; corrupt(k, image) may replace frame k. Returns per-frame records."""
+    world.reset()
+    K = world.camera.intrinsics()
+    records = []
+    for k in range(steps):
+        world.set_joint_goals(trot(k * 0.05, 1.0, math.radians(20), math.radians(15), turn=0.6))
+        world.step(0.05)
+        image = gray(world)
+        stamp = world.sim_time
+        if corrupt is not None:
+            image, stamp = corrupt(k, image, stamp)
+        result = estimator.process(image, stamp, K, D)
+        records.append((result, world.torso_pose()))
+    return records
+
+
+def errors(records):
+    position_errors, yaw_errors = [], []
+    for result, (position, orientation, _, _) in records:
+        if result.estimate is None:
+            continue
+        position_errors.append(np.linalg.norm(result.estimate.position - position))
+        yaw = tf.quaternion_to_euler(tf.matrix_to_quaternion(result.estimate.rotation))[2]
+        yaw_errors.append(abs(math.degrees(tf.wrap_angle(yaw - tf.quaternion_to_euler(orientation)[2]))))
+    return np.array(position_errors), np.array(yaw_errors)
+
+
+def test_estimator_tracks_a_walking_robot(world):
+    estimator = TorsoPoseEstimator(TORSO_BOARD, FLOOR_BOARD, EstimatorSettings())
+    records = walk_and_estimate(world, estimator, 80)
+    position_errors, yaw_errors = errors(records)
+    assert len(position_errors) >= 0.95 * len(records)
+    assert np.median(position_errors) < 0.005
+    assert np.median(yaw_errors) < 1.0
+    velocity_errors = [np.linalg.norm(r.estimate.linear_velocity - truth[2]) for r, truth in records[10:]
+                       if r.estimate is not None and r.estimate.linear_velocity is not None]
+    assert np.median(velocity_errors) < 0.1
+    assert sum(1 for r, (_, _, linear, _) in records[10:] if np.linalg.norm(linear) > 0.02) > 20  # it does move
+
+
+def displace_torso_board(image, dx):
+    """The image with the torso board's patch cut out and pasted dx pixels to the right."""
+    corners = np.concatenate([c for i, c in BoardDetector([TORSO_BOARD]).detect(image).items()])
+    (x0, y0), (x1, y1) = corners.min(axis=0).astype(int) - 6, corners.max(axis=0).astype(int) + 6
+    out = image.copy()
+    out[y0:y1, x0:x1] = 128
+    out[y0:y1, x0 + dx:x1 + dx] = image[y0:y1, x0:x1]
+    return out
+
+
+def test_injected_bad_frames_are_rejected_and_tracking_resumes(world):
+    # The gait moves the torso at a few cm/s; allow 0.3 m/s so that a 35 px (~5 cm) jump in one frame is implausible.
+    estimator = TorsoPoseEstimator(TORSO_BOARD, FLOOR_BOARD, EstimatorSettings(max_speed=0.3))
+    blank, shifted, stale = 30, 40, 50
+
+    def corrupt(k, image, stamp):
+        if k == blank:
+            return np.full_like(image, 128), stamp               # camera glitch: nothing to see
+        if k == shifted:
+            return displace_torso_board(image, 35), stamp        # an impossible jump in 50 ms
+        if k == stale:
+            return image, stamp - 0.2                             # a frame from the past
+        return image, stamp
+
+    records = walk_and_estimate(world, estimator, 60, corrupt)
+    statuses = [result.status for result, _ in records]
+    assert records[blank][0].estimate is None and statuses[blank] == 'no_torso'
+    assert records[shifted][0].estimate is None and statuses[shifted] == 'rejected_jump'
+    assert records[stale][0].estimate is None and statuses[stale] == 'rejected_stale_stamp'
+    for k in (blank + 1, shifted + 1, stale + 1):
+        assert records[k][0].estimate is not None, f'no pose after the bad frame {k - 1}: {statuses[k]}'
+    position_errors, _ = errors(records)
+    assert np.max(position_errors) < 0.03   # nothing from the bad frames leaked into the output
+
+
+def test_gate_rejects_a_torso_below_the_floor_and_relocks_after_a_real_move():
+    settings = EstimatorSettings(relock_after_rejections=3)
+    gate = OutlierGate(settings)
+    R = np.eye(3)
+    assert gate.check(0.00, np.array([0.3, 0.0, 0.12]), R) == ''
+    assert gate.check(0.05, np.array([0.3, 0.0, -0.05]), R) == 'below_floor'
+    assert gate.check(0.10, np.array([0.3, 0.0, 0.12]), R) == ''
+    # The robot is picked up and put down 0.5 m away: rejected a few times, then accepted afresh.
+    moved = np.array([0.8, 0.0, 0.12])
+    assert [gate.check(0.15 + 0.05 * i, moved, R) for i in range(4)] == ['jump', 'jump', 'jump', '']
+    assert gate.fresh_start
+    # A turn faster than any servo can make is a jump too.
+    assert gate.check(0.40, moved, tf.rotvec_to_matrix([0, 0, 1.5])) == 'jump'
+
+
+def test_theil_sen_velocity_ignores_one_wild_sample():
+    times = np.arange(7) * 0.05
+    values = (0.2 * times)[:, None].repeat(3, axis=1)
+    values[3] += 0.05   # a 5 cm outlier in the middle
+    np.testing.assert_allclose(theil_sen_slope(times, values), [0.2, 0.2, 0.2], atol=1e-9)

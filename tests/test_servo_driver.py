@@ -1,0 +1,380 @@
+"""The servo_driver node as a real process over real DDS, against fake servo hardware on pseudo-terminals.
+
+Each back-end is tested against a fake that speaks its protocol byte for
+byte (tests/fakes): the RealAnt firmware's ASCII lines, and Dynamixel
+Protocol 1.0 packets answered by eight fake AX-12As. The driver opens the
+fake's path as it would open /dev/ttyACM0 or /dev/ttyUSB0. Expected servo
+units are computed here from the calibration YAML, independently of the
+driver's code.
+"""
+import math
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool, Float64MultiArray, String
+
+from conftest import ROOT, spin_until
+from fakes.dynamixel_ax12_fake import (ADDR_GOAL, ADDR_TORQUE_ENABLE, ERR_OVERHEAT, SYNC_WRITE,
+                                       DynamixelAX12Fake, checksum)
+from fakes.realant_firmware_fake import RealAntFirmwareFake
+
+JOINTS = ('hip_1', 'ankle_1', 'hip_2', 'ankle_2', 'hip_3', 'ankle_3', 'hip_4', 'ankle_4')
+CALIBRATION = yaml.safe_load((ROOT / 'src/realant_bringup/config/servo_calibration.yaml').read_text())['servos']
+DEG_PER_UNIT = 300.0 / 1023.0
+RAD_PER_UNIT = math.radians(DEG_PER_UNIT)
+STEP_UNITS = 0.3 / RAD_PER_UNIT          # the default max_step_rad in units (58.6)
+HIP_LIMIT_UNITS = 512 + round(40.0 / DEG_PER_UNIT)   # +40° with the default calibration
+
+
+def angles_for_units(units):
+    """Joint angles (rad) at which each joint's servo reads exactly `units`."""
+    return [math.radians(CALIBRATION[j]['angle_at_512_deg'] + CALIBRATION[j]['sign'] * (u - 512) * DEG_PER_UNIT)
+            for j, u in zip(JOINTS, units)]
+
+
+def firmware_line(units):
+    return (' '.join(f's{CALIBRATION[j]["id"]} {u}' for j, u in zip(JOINTS, units)) + '\n').encode()
+
+
+def sync_write_packet(address, size, values):
+    """The Protocol 1.0 SYNC_WRITE the driver must send, built here byte by byte."""
+    params = [address, size]
+    for joint, value in zip(JOINTS, values):
+        params += [CALIBRATION[joint]['id']] + list(int(value).to_bytes(size, 'little'))
+    body = [0xFE, len(params) + 2, SYNC_WRITE] + params
+    return bytes([0xFF, 0xFF] + body + [checksum(body)])
+
+
+class Probe:
+    """The other end of the driver's topics: commands out, joint states and diagnostics in."""
+
+    def __init__(self, context):
+        import rclpy
+        self.node = rclpy.create_node('servo_probe', context=context)
+        self.joint_states, self.diagnostics = [], []
+        self.node.create_subscription(JointState, 'joint_states', self.joint_states.append, QoSProfile(depth=200))
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics.append, 50)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.commands = self.node.create_publisher(Float64MultiArray, 'joint_commands', QoSProfile(depth=10))
+        self.estop = self.node.create_publisher(Bool, 'estop', latched)
+        self.mode = self.node.create_publisher(String, 'servo_mode', QoSProfile(depth=10))
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+
+    def spin_until(self, predicate, timeout):
+        return spin_until(self.executor, predicate, timeout)
+
+    def spin_for(self, seconds):
+        deadline = time.monotonic() + seconds
+        self.spin_until(lambda: time.monotonic() > deadline, seconds + 1.0)
+
+    def wait_for_driver(self, timeout=20.0):
+        assert self.spin_until(lambda: self.joint_states and self.commands.get_subscription_count() > 0
+                               and self.mode.get_subscription_count() > 0
+                               and self.estop.get_subscription_count() > 0, timeout), \
+            'servo_driver published no joint_states (see its log)'
+
+    def command(self, values):
+        self.commands.publish(Float64MultiArray(data=[float(v) for v in values]))
+
+    def status(self, fragment):
+        """The latest diagnostic status whose name contains `fragment`, as (level, message, values)."""
+        for array in reversed(self.diagnostics):
+            for status in array.status:
+                if fragment in status.name:
+                    return status.level, status.message, {kv.key: kv.value for kv in status.values}
+        return None
+
+    def wait_status(self, fragment, predicate, timeout=5.0):
+        self.diagnostics.clear()
+        ok = self.spin_until(lambda: self.status(fragment) is not None and predicate(*self.status(fragment)),
+                             timeout)
+        assert ok, f'diagnostics {fragment!r} never matched; last: {self.status(fragment)}'
+        return self.status(fragment)
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+@pytest.fixture
+def probe(rclpy_context):
+    probe = Probe(rclpy_context)
+    yield probe
+    probe.close()
+
+
+def start_driver(node_processes, backend, port, *params):
+    ros_args = ['-p', f'backend:={backend}', '-p', f'port:={port}', '-p', 'diagnostics_period_s:=0.2', *params]
+    return node_processes.start('realant_bringup', 'servo_driver', *ros_args)
+
+
+def log_of(process):
+    return Path(process.log_path).read_text()
+
+
+def level_is(*levels):
+    return lambda level, message, values: level in levels
+
+
+# ----------------------------------------------------------------------------------------- firmware back-end
+def test_firmware_commands_reach_the_board_as_units_within_limits(tmp_path, node_processes, probe):
+    start = [631, 512, 512, 512, 512, 560, 512, 512]   # hip_1 near its +40° limit, ankle_3 at 560
+    with RealAntFirmwareFake(tmp_path / 'ttyACM_realant', initial_units=start) as fake:
+        driver = start_driver(node_processes, 'firmware', fake.port)
+        probe.wait_for_driver()
+
+        # Torque on safely: the present position as the goal first, then attach.
+        assert fake.wait_for(lambda: b'attach_servos\n' in fake.received_lines, 3.0)
+        attach = fake.received_lines.index(b'attach_servos\n')
+        assert fake.received_lines[:attach] == [firmware_line(start)]
+
+        # joint_states: the board's units in radians, velocity from differences over the board's millis.
+        fake.drift_units_per_line = [0, 0, 0, 2, -1, 0, 0, 0]
+        probe.joint_states.clear()
+        assert probe.spin_until(lambda: len(probe.joint_states) >= 10, 3.0)
+        fake.drift_units_per_line = None
+        for state in probe.joint_states[3:]:
+            assert list(state.name) == list(JOINTS)
+            assert state.velocity[3] == pytest.approx(2 * RAD_PER_UNIT / 0.020, abs=1e-9)
+            assert state.velocity[4] == pytest.approx(-1 * RAD_PER_UNIT / 0.020, abs=1e-9)
+            assert state.velocity[0] == 0.0
+            assert list(state.effort) == []   # the firmware reports no load
+        state = probe.joint_states[-1]
+        units_now = [631, 512, 512, None, None, 560, 512, 512]
+        for index, units in enumerate(units_now):
+            if units is not None:
+                assert state.position[index] == pytest.approx(angles_for_units([units] * 8)[index], abs=1e-9)
+        stamp = state.header.stamp.sec + state.header.stamp.nanosec * 1e-9
+        assert abs(stamp - time.time()) < 1.0
+        probe.spin_for(0.3)   # let the servos settle back (torque is on)
+
+        # A command in radians arrives as the right units, exactly.
+        target = [600, 540, 500, 480, 530, 560, 512, 470]
+        probe.command(angles_for_units(target))
+        assert fake.wait_for(lambda: firmware_line(target) in fake.received_lines, 3.0), fake.received_lines[-3:]
+
+        # NaN, inf and wrong lengths never reach the board; the log names the problem.
+        lines_before = len(fake.position_lines())
+        probe.command([math.nan] + angles_for_units(target)[1:])
+        probe.command(angles_for_units(target)[:7] + [math.inf])
+        probe.command(angles_for_units(target)[:7])
+        probe.command(angles_for_units(target) + [0.0])
+        # Joint limits clamp: hip_1 asked for 57°, gets 40°.
+        probe.spin_for(0.1)
+        clamped = list(target)
+        clamped[0] = HIP_LIMIT_UNITS
+        probe.command([math.radians(57.0)] + angles_for_units(target)[1:])
+        assert fake.wait_for(lambda: firmware_line(clamped) in fake.received_lines, 3.0), fake.received_lines[-3:]
+        assert fake.position_lines()[lines_before:] == [firmware_line(clamped)]
+        log = log_of(driver)
+        assert 'non-finite value for hip_1' in log and 'non-finite value for ankle_4' in log
+        assert 'expected 8 values' in log and 'got 7' in log and 'got 9' in log
+        _, _, values = probe.wait_status('servo bus', lambda *s: s[2]['commands rejected'] == '4')
+        assert values['commands clamped'] == '1'
+
+        # The step limit: ankle_3 from 560 to 400 units (0.82 rad) goes in steps of at most 0.3 rad.
+        probe.spin_for(0.1)
+        far = list(clamped)
+        far[5] = 400
+        probe.command(angles_for_units(far))
+        assert fake.wait_for(lambda: fake.position_lines()[-1] == firmware_line(far), 3.0)
+        ankle_3 = [int(line.split()[11]) for line in fake.position_lines()[lines_before + 1:]]
+        assert len(ankle_3) >= 3 and ankle_3[-1] == 400
+        assert all(0 < a - b <= STEP_UNITS + 1 for a, b in zip([560] + ankle_3, ankle_3)), ankle_3
+
+        # estop: torque off, commands ignored while it is on.
+        probe.estop.publish(Bool(data=True))
+        assert fake.wait_for(lambda: fake.received_lines[-1] == b'detach_servos\n', 3.0)
+        probe.wait_status('servo bus', lambda level, message, values: level == DiagnosticStatus.WARN
+                          and 'estop' in message)
+        received = len(fake.received_lines)
+        probe.command(angles_for_units(target))
+        probe.spin_for(0.4)
+        assert len(fake.received_lines) == received
+        assert 'command ignored: estop is on' in log_of(driver)
+        # Released: hold where the robot is, then torque on.
+        here = [int(round(p)) for p in fake.present]
+        probe.estop.publish(Bool(data=False))
+        assert fake.wait_for(lambda: len(fake.received_lines) >= received + 2, 3.0)
+        assert fake.received_lines[received:received + 2] == [firmware_line(here), b'attach_servos\n']
+
+        # servo_mode reset: back to the neutral pose (all 512 with this calibration), step-limited.
+        probe.mode.publish(String(data='reset'))
+        assert fake.wait_for(lambda: fake.position_lines()[-1] == firmware_line([512] * 8), 3.0)
+
+
+def test_firmware_faults_watchdog_and_reconnect(tmp_path, node_processes, probe):
+    temperatures = [35, 36, 65, 38, 39, 40, 41, 75]   # hip_2 warm, ankle_4 over the limit
+    with RealAntFirmwareFake(tmp_path / 'ttyACM_realant', temperatures=temperatures) as fake:
+        driver = start_driver(node_processes, 'firmware', fake.port, '-p', 'max_step_rad:=0.02',
+                              '-p', 'command_timeout_s:=0.5')
+        probe.wait_for_driver()
+        assert fake.wait_for(lambda: b'attach_servos\n' in fake.received_lines, 3.0)
+
+        # Temperatures in /diagnostics, judged against the warn and error limits.
+        level, _, values = probe.wait_status('ankle_4 (servo id 8)', level_is(DiagnosticStatus.ERROR))
+        assert values['temperature c'] == '75'
+        level, _, values = probe.wait_status('hip_2 (servo id 3)', level_is(DiagnosticStatus.WARN))
+        assert values['temperature c'] == '65'
+        assert probe.status('hip_1 (servo id 1)')[0] == DiagnosticStatus.OK
+
+        # Watchdog: one command towards a far target, then silence: the goal stops moving after 0.5 s.
+        probe.command(angles_for_units([631, 512, 512, 512, 512, 512, 512, 512]))
+        probe.spin_for(1.2)
+        hip_1 = [int(line.split()[1]) for line in fake.position_lines()[1:]]
+        probe.spin_for(0.5)
+        assert [int(line.split()[1]) for line in fake.position_lines()[1:]] == hip_1, 'goals kept moving'
+        # 0.5 s at 0.02 rad per 50 ms is about 0.2 rad (40 units); without the watchdog it would reach 631.
+        assert 512 + 25 <= hip_1[-1] <= 512 + 60, hip_1
+        assert probe.wait_status('servo bus', lambda *s: s[2]['commands'] == 'holding (watchdog)')
+
+        # Garbage and a line cut in half are counted and skipped; feedback goes on.
+        fake.send_raw(b'\x00\xfe\xffgarbage\xc3\r\n')
+        fake.cut_next_line()
+        probe.spin_for(0.1)
+        fake.send_raw(b'meas 12\t512\t512\r\n')
+        count = len(probe.joint_states)
+        assert probe.spin_until(lambda: len(probe.joint_states) >= count + 10, 3.0)
+        _, _, values = probe.wait_status('servo bus', lambda *s: int(s[2]['parse errors']) >= 3)
+        assert 'meas line' in log_of(driver) or 'non-ASCII' in log_of(driver)
+
+        # A board that stops sending is an ERROR; the driver picks up again when it talks again.
+        fake.silent = True
+        _, message, _ = probe.wait_status('servo bus', level_is(DiagnosticStatus.ERROR))
+        assert 'no feedback' in message
+        fake.silent = False
+        probe.wait_status('servo bus', lambda *s: s[0] != DiagnosticStatus.ERROR)
+        count = len(probe.joint_states)
+        assert probe.spin_until(lambda: len(probe.joint_states) >= count + 5, 3.0)
+
+        # Unplugged: ERROR and reconnect attempts, no crash; plugged back: reconnected, torque back on safely.
+        fake.unplug()
+        _, message, _ = probe.wait_status('servo bus', level_is(DiagnosticStatus.ERROR))
+        assert 'port lost' in message
+        probe.spin_for(0.7)
+        received = len(fake.received_lines)
+        fake.replug()
+        _, _, values = probe.wait_status('servo bus', lambda *s: s[2]['reconnects'] == '1'
+                                         and s[0] != DiagnosticStatus.ERROR, timeout=8.0)
+        assert fake.wait_for(lambda: b'attach_servos\n' in fake.received_lines[received:], 3.0)
+        assert fake.received_lines[received].startswith(b's1 ')
+        assert driver.poll() is None
+        assert 'Traceback' not in log_of(driver)
+
+
+# ----------------------------------------------------------------------------------------- dynamixel back-end
+def test_dynamixel_commands_are_sync_writes_of_the_right_units(tmp_path, node_processes, probe):
+    start = [631, 512, 512, 512, 512, 560, 512, 512]
+    with DynamixelAX12Fake(tmp_path / 'ttyUSB_u2d2', initial_units=start) as fake:
+        # joint_states from the servos' own registers: position, speed (bit 10 = CW), load.
+        fake.hold(4, speed=100, load=1024 + 300)      # ankle_2: CCW 100 × 0.111 rpm, CW load 30 %
+        fake.hold(5, speed=1024 + 50, load=200)       # hip_3: CW 50 × 0.111 rpm, CCW load 20 %
+        driver = start_driver(node_processes, 'dynamixel', fake.port)
+        probe.wait_for_driver()
+
+        # Torque on safely: the present positions as goals first, then torque enable, each one SYNC_WRITE.
+        torque_on = sync_write_packet(ADDR_TORQUE_ENABLE, 1, [1] * 8)
+        assert fake.wait_for(lambda: torque_on in fake.instructions(SYNC_WRITE), 3.0)
+        assert fake.instructions(SYNC_WRITE)[:2] == [sync_write_packet(ADDR_GOAL, 2, start), torque_on]
+        assert all(fake.register(i, ADDR_TORQUE_ENABLE) == 1 for i in range(1, 9))
+
+        state = probe.joint_states[-1]
+        rpm_to_rad_s = 0.111 * 2 * math.pi / 60
+        assert state.position == pytest.approx(angles_for_units(start), abs=1e-9)
+        assert state.velocity[3] == pytest.approx(100 * rpm_to_rad_s, abs=1e-9)
+        assert state.velocity[4] == pytest.approx(-50 * rpm_to_rad_s, abs=1e-9)
+        assert state.effort[3] == pytest.approx(-0.300 * 1.5, abs=1e-9)
+        assert state.effort[4] == pytest.approx(0.200 * 1.5, abs=1e-9)
+        _, _, values = probe.wait_status('ankle_2 (servo id 4)', level_is(DiagnosticStatus.OK))
+        assert values['voltage v'] == '12.0' and values['temperature c'] == '35'
+
+        # A command in radians: one SYNC_WRITE of Goal Position with exactly these units.
+        target = [600, 540, 500, 480, 530, 560, 512, 470]
+        probe.command(angles_for_units(target))
+        expected = sync_write_packet(ADDR_GOAL, 2, target)
+        assert fake.wait_for(lambda: expected in fake.instructions(SYNC_WRITE, ADDR_GOAL), 3.0)
+        assert [fake.register(i, ADDR_GOAL, 2) for i in range(1, 9)] == target
+
+        # Rejected commands never reach the bus; joint limits clamp.
+        writes_before = len(fake.instructions(SYNC_WRITE, ADDR_GOAL))
+        probe.command([math.nan] * 8)
+        probe.command(angles_for_units(target)[:3])
+        probe.spin_for(0.1)
+        clamped = list(target)
+        clamped[0] = HIP_LIMIT_UNITS
+        probe.command([math.radians(57.0)] + angles_for_units(target)[1:])
+        expected = sync_write_packet(ADDR_GOAL, 2, clamped)
+        assert fake.wait_for(lambda: expected in fake.instructions(SYNC_WRITE, ADDR_GOAL), 3.0)
+        assert fake.instructions(SYNC_WRITE, ADDR_GOAL)[writes_before:] == [expected]
+        assert 'rejected command' in log_of(driver)
+
+        # The step limit.
+        probe.spin_for(0.1)
+        far = list(clamped)
+        far[5] = 400
+        probe.command(angles_for_units(far))
+        assert fake.wait_for(lambda: fake.register(6, ADDR_GOAL, 2) == 400, 3.0)
+        goals = [int.from_bytes(p[7 + 5 * 3 + 1:7 + 5 * 3 + 3], 'little')
+                 for p in fake.instructions(SYNC_WRITE, ADDR_GOAL)[writes_before + 1:]]
+        assert len(goals) >= 3 and goals[-1] == 400
+        assert all(0 < a - b <= STEP_UNITS + 1 for a, b in zip([560] + goals, goals)), goals
+
+        # estop: torque off on every servo, and no goal reaches the bus while it is on.
+        probe.estop.publish(Bool(data=True))
+        torque_off = sync_write_packet(ADDR_TORQUE_ENABLE, 1, [0] * 8)
+        assert fake.wait_for(lambda: torque_off in fake.instructions(SYNC_WRITE), 3.0)
+        assert all(fake.register(i, ADDR_TORQUE_ENABLE) == 0 for i in range(1, 9))
+        writes = len(fake.instructions(SYNC_WRITE, ADDR_GOAL))
+        probe.command(angles_for_units(target))
+        probe.spin_for(0.4)
+        assert len(fake.instructions(SYNC_WRITE, ADDR_GOAL)) == writes
+        assert driver.poll() is None
+
+
+def test_dynamixel_error_bits_silence_and_unplug(tmp_path, node_processes, probe):
+    with DynamixelAX12Fake(tmp_path / 'ttyUSB_u2d2') as fake:
+        fake.hold(3, temperature=66, voltage=117)
+        driver = start_driver(node_processes, 'dynamixel', fake.port)
+        probe.wait_for_driver()
+
+        # Temperature, voltage and the status packets' error bits per servo.
+        _, _, values = probe.wait_status('hip_2 (servo id 3)', level_is(DiagnosticStatus.WARN))
+        assert values['temperature c'] == '66' and values['voltage v'] == '11.7'
+        fake.inject_error(6, ERR_OVERHEAT)
+        level, message, values = probe.wait_status('ankle_3 (servo id 6)', level_is(DiagnosticStatus.ERROR))
+        assert 'overheating' in message and values['hardware error bits'].startswith('0x04')
+        assert values['torque enabled'] == 'false'    # the servo's shutdown switched it off
+        fake.inject_error(6, 0)
+        probe.wait_status('ankle_3 (servo id 6)', level_is(DiagnosticStatus.OK))
+
+        # A bus that stops answering is an ERROR; the driver recovers when it answers again.
+        fake.silent = True
+        _, message, _ = probe.wait_status('servo bus', level_is(DiagnosticStatus.ERROR))
+        assert 'no feedback' in message
+        fake.silent = False
+        probe.wait_status('servo bus', lambda *s: s[0] != DiagnosticStatus.ERROR)
+        count = len(probe.joint_states)
+        assert probe.spin_until(lambda: len(probe.joint_states) >= count + 5, 3.0)
+        _, _, values = probe.wait_status('hip_1 (servo id 1)', lambda *s: True)
+        assert int(values['failed reads']) >= 1
+
+        # Adapter unplugged and back: reconnected, no crash.
+        fake.unplug()
+        _, message, _ = probe.wait_status('servo bus', level_is(DiagnosticStatus.ERROR))
+        assert 'port lost' in message
+        probe.spin_for(0.5)
+        fake.replug()
+        probe.wait_status('servo bus', lambda *s: s[2]['reconnects'] == '1' and s[0] != DiagnosticStatus.ERROR,
+                          timeout=8.0)
+        count = len(probe.joint_states)
+        assert probe.spin_until(lambda: len(probe.joint_states) >= count + 5, 3.0)
+        assert driver.poll() is None
+        assert 'Traceback' not in log_of(driver)
