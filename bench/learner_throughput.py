@@ -128,7 +128,11 @@ def main():
     parser.add_argument('--num-critics', type=int, default=10)
     parser.add_argument('--hidden', type=int, nargs='+', default=[256, 256])
     parser.add_argument('--seed', type=int, default=0)
+    parser.add_argument('--threads', type=int, default=None,
+                        help="torch's CPU threads (default: torch's own choice, one per core)")
     args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
 
     device = pick_device(args.device)
     updates = args.updates or (1000 if device.type == 'cuda' else 100)

@@ -140,7 +140,7 @@ class DynamixelBackend(ServoBackend):
             if result != sdk.COMM_SUCCESS or len(data) != READ_LENGTH:
                 self.counters.serial_errors += 1
                 self.counters.servo_failures[servo_id] = self.counters.servo_failures.get(servo_id, 0) + 1
-                self._problem(f'read {servo_id}',
+                self._problem('read',
                               f'servo id {servo_id} on {self.port}: {self.packet_handler.getTxRxResult(result)}')
                 if index == 0 and self._bus_silent:
                     return None   # still silent: skip the other seven timeouts
