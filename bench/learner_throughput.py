@@ -1,26 +1,34 @@
 """How fast the learner updates: REDQ critic updates per second, batched ensemble vs a Python loop.
 
-Run:  tools/with_env python bench/learner_throughput.py [--device auto] [--updates 100] [--rounds 3]
+Run:  tools/with_env python bench/learner_throughput.py [--device auto] [--updates 30] [--rounds 9] [--threads N]
 
 REDQ's cost is its critics: N=10 of them, each updated G=20 times per
 collected transition. rl_agents evaluates the ten critics as one batched
 computation (`CriticEnsemble`: weights [N, in, out], torch.baddbmm, one
-Adam). The reference here is the straightforward alternative: ten separate
+Adam). The reference is the straightforward alternative: ten separate
 nn.Sequential critics (and ten target copies) with ten Adam optimizers,
 called one after the other in a Python loop.
 
-Both do the same work per update, at RealAnt's sizes (observation 29x4 =
+All do the same work per update, at RealAnt's sizes (observation 29x4 =
 116, action 8, two hidden layers of 256, batch 256, N=10, M=2):
   sample a batch from the same replay buffer; a' ~ pi(s'); the target from
   the min of M=2 random target critics; ten critic regressions and optimizer
   steps; Polyak averaging of all ten targets; and, once every 20 critic
   updates (REDQ's policy delay), an actor and temperature step through the
   mean of the ten critics.
-The batched side is the real `rl_agents.redq.REDQ.update`.
+The batched side is the real `rl_agents.redq.REDQ.update`. Two loops:
+`loop` uses the same fused Adam as rl_agents, so `ratio` measures the
+batching alone; `loop_default_adam` uses torch.optim.Adam's defaults, as a
+plain hand-written version would.
 
-The two are measured in alternating rounds in the same process; each rate
-is the median over rounds, so a burst of load from other processes on the
-shared CPUs hits both alike. Prints ONE JSON line on stdout (progress on
+Why the CPU ratio is modest: at these sizes one update is about 1.5 GFLOP
+of matrix products, so on a CPU both versions are mostly bound by
+arithmetic and batching saves only the per-call overhead of the loop. On a
+GPU the loop's hundreds of small kernel launches dominate instead.
+
+The learners are measured in alternating rounds in the same process; each
+rate is the median over rounds, so a burst of load from other processes on
+the shared CPUs hits all alike. Prints ONE JSON line on stdout (progress on
 stderr).
 """
 import argparse
@@ -52,8 +60,11 @@ ACTION_DIM = 8        # eight servos
 class LoopREDQ:
     """The reference: REDQ with N separate critics and optimizers, updated one by one in Python."""
 
-    def __init__(self, obs_dim, action_dim, config: REDQConfig, device):
+    def __init__(self, obs_dim, action_dim, config: REDQConfig, device, fused_adam=True):
         c = self.config = config
+        # fused_adam=True: the same Adam kernel as rl_agents, so only the batching differs.
+        # False: torch.optim.Adam's defaults, as a plain hand-written version would have.
+        adam_ = adam if fused_adam else (lambda params, lr: torch.optim.Adam(params, lr=lr))
         self.device = device
         self.num_updates = 0
         self.target_entropy = -float(action_dim)
@@ -61,9 +72,9 @@ class LoopREDQ:
         self.critics = [mlp(obs_dim + action_dim, c.hidden_sizes, 1).to(device) for _ in range(c.num_critics)]
         self.critic_targets = [copy.deepcopy(q).requires_grad_(False) for q in self.critics]
         self.temperature = EntropyTemperature(c.initial_alpha).to(device)
-        self.actor_optimizer = adam(self.actor.parameters(), lr=c.actor_lr)
-        self.critic_optimizers = [adam(q.parameters(), lr=c.critic_lr) for q in self.critics]
-        self.alpha_optimizer = adam(self.temperature.parameters(), lr=c.alpha_lr)
+        self.actor_optimizer = adam_(self.actor.parameters(), lr=c.actor_lr)
+        self.critic_optimizers = [adam_(q.parameters(), lr=c.critic_lr) for q in self.critics]
+        self.alpha_optimizer = adam_(self.temperature.parameters(), lr=c.alpha_lr)
 
     def update(self, buffer, num_updates):
         c = self.config
@@ -121,8 +132,8 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--device', default='auto', help="'auto' (CUDA if available), 'cpu' or 'cuda'")
     parser.add_argument('--updates', type=int, default=None,
-                        help='critic updates per round and learner (default: 100 on CPU, 1000 on CUDA)')
-    parser.add_argument('--rounds', type=int, default=3, help='alternating measurement rounds')
+                        help='critic updates per round and learner (default: 30 on CPU, 500 on CUDA)')
+    parser.add_argument('--rounds', type=int, default=9, help='alternating measurement rounds')
     parser.add_argument('--warmup', type=int, default=20, help='updates of each learner before measuring')
     parser.add_argument('--batch-size', type=int, default=256)
     parser.add_argument('--num-critics', type=int, default=10)
@@ -135,7 +146,7 @@ def main():
         torch.set_num_threads(args.threads)
 
     device = pick_device(args.device)
-    updates = args.updates or (1000 if device.type == 'cuda' else 100)
+    updates = args.updates or (500 if device.type == 'cuda' else 30)
     seed_everything(args.seed)
     config = REDQConfig(hidden_sizes=tuple(args.hidden), batch_size=args.batch_size, num_critics=args.num_critics)
 
@@ -146,7 +157,8 @@ def main():
                    rng.normal(size=OBS_DIM), rng.random() < 0.01)
 
     learners = {'batched': REDQ(OBS_DIM, ACTION_DIM, config, device=device),
-                'loop': LoopREDQ(OBS_DIM, ACTION_DIM, config, device)}
+                'loop': LoopREDQ(OBS_DIM, ACTION_DIM, config, device),
+                'loop_default_adam': LoopREDQ(OBS_DIM, ACTION_DIM, config, device, fused_adam=False)}
     for learner in learners.values():
         learner.update(buffer, args.warmup)
     rates = {name: [] for name in learners}
@@ -155,16 +167,20 @@ def main():
             rates[name].append(rate(learner, buffer, updates, device))
 
     batched, loop = statistics.median(rates['batched']), statistics.median(rates['loop'])
+    loop_default_adam = statistics.median(rates['loop_default_adam'])
     print(json.dumps({
         'bench': 'learner_throughput',
         'device': torch.cuda.get_device_name(device) if device.type == 'cuda' else 'cpu',
         'batched_updates_per_s': round(batched, 1),
         'loop_updates_per_s': round(loop, 1),
         'ratio': round(batched / loop, 2),
+        'loop_default_adam_updates_per_s': round(loop_default_adam, 1),
+        'ratio_vs_default_adam_loop': round(batched / loop_default_adam, 2),
         'batched_ms_per_update': round(1000 / batched, 2),
         'loop_ms_per_update': round(1000 / loop, 2),
         'batched_rounds': [round(r, 1) for r in rates['batched']],
         'loop_rounds': [round(r, 1) for r in rates['loop']],
+        'loop_default_adam_rounds': [round(r, 1) for r in rates['loop_default_adam']],
         'updates_per_round': updates, 'rounds': args.rounds,
         'num_critics': config.num_critics, 'num_target_critics': config.num_target_critics,
         'hidden_sizes': list(config.hidden_sizes), 'batch_size': config.batch_size,

@@ -20,8 +20,9 @@ and load are derived from that motion (bit 10 = clockwise).
 For tests: `inject_error(id, bits)` sets hardware error bits that every
 status packet of that servo carries (overheating/overload also switch its
 torque off, as the shutdown register says); `hold(id, ...)` fixes present
-registers and stops the motion model for that servo; `silent` makes the
-whole bus stop answering; unplug()/replug() (pty_device).
+registers and stops the motion model for that servo; `corrupt_replies = n`
+spoils the next n status packets (wrong checksum, a stray byte); `silent`
+makes the whole bus stop answering; unplug()/replug() (pty_device).
 `packets` keeps every framed instruction packet received.
 """
 import time
@@ -97,6 +98,7 @@ class DynamixelAX12Fake(PseudoSerialDevice):
         self.errors = {servo_id: 0 for servo_id in ids}
         self.held = set()
         self.silent = False
+        self.corrupt_replies = 0
         self.packets = []
         self._input = bytearray()
         self._last_model_time = time.monotonic()
@@ -211,7 +213,12 @@ class DynamixelAX12Fake(PseudoSerialDevice):
     def _reply(self, servo_id, error, params=b'', always=False, read=False):
         level = self.tables[servo_id][ADDR_STATUS_RETURN_LEVEL]
         if always or level >= 2 or (read and level >= 1):
-            self.write(status_packet(servo_id, error | self.errors[servo_id], params))
+            packet = status_packet(servo_id, error | self.errors[servo_id], params)
+            if self.corrupt_replies > 0:
+                # Noise on the wire: a wrong checksum, then a stray byte before the next header.
+                self.corrupt_replies -= 1
+                packet = packet[:-1] + bytes([packet[-1] ^ 0x5A]) + b'\x00'
+            self.write(packet)
 
     def on_tick(self, now: float):
         dt = now - self._last_model_time

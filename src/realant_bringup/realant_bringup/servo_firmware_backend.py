@@ -36,6 +36,7 @@ arrival jitter.
 """
 import re
 import termios
+import time
 from typing import Optional
 
 import numpy as np
@@ -104,7 +105,7 @@ class FirmwareBackend(ServoBackend):
     def read_feedback(self, timeout_s: float) -> Optional[ServoFeedback]:
         if self.serial is None:
             raise BackendError(f"RealAnt firmware port '{self.port}' is not open")
-        deadline = self.now_ns() + int(timeout_s * 1e9)
+        deadline = time.monotonic() + timeout_s   # not the node's clock: that may be simulated time
         while True:
             newline = self._buffer.find(b'\n')
             if newline >= 0:
@@ -120,7 +121,7 @@ class FirmwareBackend(ServoBackend):
                 self._problem('garbage', f'discarded {len(self._buffer)} bytes without a line end '
                                          f'from {self.port} (garbage?)')
                 self._buffer.clear()
-            if self.now_ns() >= deadline:
+            if time.monotonic() >= deadline:
                 return None
             try:
                 waiting = self.serial.in_waiting

@@ -64,8 +64,13 @@ class RealAntWorld:
         self._texture_dir = tempfile.TemporaryDirectory(prefix='realant_sim_')
         self.sim_time = 0.0
 
-        floor = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=self.client)
-        self.floor = p.createMultiBody(0, floor, -1, [0, 0, 0], physicsClientId=self.client)
+        # The floor is a thick slab drawn fully transparent: the renderer's white
+        # background is the floor. TinyRenderer's cost follows the pixels that
+        # geometry covers, and a floor filling the view cost ~45 ms of a ~55 ms
+        # frame here (a body without a visual shape is drawn too, in grey).
+        floor = p.createCollisionShape(p.GEOM_BOX, halfExtents=[10.0, 10.0, 0.05], physicsClientId=self.client)
+        self.floor = p.createMultiBody(0, floor, -1, [0, 0, -0.05], physicsClientId=self.client)
+        p.changeVisualShape(self.floor, -1, rgbaColor=[1, 1, 1, 0], physicsClientId=self.client)
         p.changeDynamics(self.floor, -1, lateralFriction=world.floor_friction, physicsClientId=self.client)
         floor_texture = self._board_texture(FLOOR_BOARD, world.floor_board_margin)
         floor_quad = create_textured_quad(self.client, FLOOR_BOARD.width + 2 * world.floor_board_margin,
