@@ -9,9 +9,15 @@ PKG_SOURCES := $(shell find src -type f \( -name '*.py' -o -name '*.xml' -o -nam
 WITH_ENV := tools/with_env
 
 # Overrides for the main job (documented in README.md)
-SECONDS_TO_RUN ?= 60
+TASK ?= stand
+ALGO ?= redq
+EPISODES ?= 30
+SEED ?= 0
+RUN_ID ?= $(shell date -u +%Y%m%dT%H%M%SZ)-$(TASK)-$(ALGO)-s$(SEED)
+GRAPH ?= src/realant_bringup/config/realant_sim_train.yaml
+DEMO_SECONDS ?= 60
 
-.PHONY: setup build run test bench clean
+.PHONY: setup build run demo test bench clean
 
 setup: $(STAMP_BUILD)
 
@@ -29,7 +35,15 @@ $(STAMP_BUILD): $(STAMP_VENV) $(PKG_SOURCES)
 build: $(STAMP_BUILD)
 
 run: $(STAMP_BUILD)
-	$(WITH_ENV) ros2run graph_common bringup src/realant_bringup/config/realant_sim_demo.yaml --duration $(SECONDS_TO_RUN)
+	$(WITH_ENV) ros2run graph_common bringup $(GRAPH) --log-dir runs/$(RUN_ID)/logs \
+	  --param reward_monitor:task:=$(TASK) --param reward_monitor:algorithm:=$(ALGO) \
+	  --param reward_monitor:seed:=$(SEED) --param learner:algorithm:=$(ALGO) \
+	  --param learner:episodes:=$(EPISODES) --param learner:seed:=$(SEED) \
+	  --param learner:run_dir:=runs/$(RUN_ID) --param episode_logger:run_id:=$(RUN_ID) \
+	  --param 'episode_logger:run_config:={"task": "$(TASK)", "algorithm": "$(ALGO)", "seed": $(SEED), "episodes": $(EPISODES)}'
+
+demo: $(STAMP_BUILD)
+	$(WITH_ENV) ros2run graph_common bringup src/realant_bringup/config/realant_sim_demo.yaml --duration $(DEMO_SECONDS)
 
 test: $(STAMP_BUILD)
 	$(WITH_ENV) python -m pytest tests

@@ -26,6 +26,7 @@ from torch import nn
 
 from rl_agents import AGENTS, make_agent
 from rl_agents.checkpoint import load_latest, save_checkpoint, seed_everything
+from rl_agents.device import pick_device
 from rl_agents.networks import CriticEnsemble, SquashedGaussianActor
 from rl_agents.replay_buffer import ReplayBatch, ReplayBuffer
 from rl_agents.targets import bellman_target, polyak_update
@@ -241,6 +242,20 @@ def test_act_returns_bounded_actions(name):
         assert np.all(np.abs(batch) <= 1.0) and batch.dtype == np.float32
     with pytest.raises(ValueError, match=r'\(5,\)'):
         agent.act(np.zeros(4))
+    with pytest.raises(ValueError, match='NaN'):
+        agent.act(np.full(5, np.nan))
+
+
+def test_pick_device():
+    assert pick_device('auto').type == ('cuda' if torch.cuda.is_available() else 'cpu')
+    assert pick_device('cpu') == torch.device('cpu')
+    if torch.cuda.is_available():
+        assert pick_device('cuda').type == 'cuda'
+    else:
+        with pytest.raises(ValueError, match='no CUDA device'):
+            pick_device('cuda')
+    with pytest.raises(ValueError, match='not supported'):
+        pick_device('meta')
 
 
 def test_make_agent_settings():

@@ -139,9 +139,11 @@ def test_firmware_commands_reach_the_board_as_units_within_limits(tmp_path, node
         # joint_states: the board's units in radians, velocity from differences over the board's millis.
         fake.drift_units_per_line = [0, 0, 0, 2, -1, 0, 0, 0]
         probe.joint_states.clear()
-        assert probe.spin_until(lambda: len(probe.joint_states) >= 10, 3.0)
+        at_512 = angles_for_units([512] * 8)[3]
+        drifting = lambda: [s for s in probe.joint_states if s.position[3] > at_512 + 1e-9]  # noqa: E731
+        assert probe.spin_until(lambda: len(drifting()) >= 6, 3.0)
         fake.drift_units_per_line = None
-        for state in probe.joint_states[3:]:
+        for state in drifting():
             assert list(state.name) == list(JOINTS)
             assert state.velocity[3] == pytest.approx(2 * RAD_PER_UNIT / 0.020, abs=1e-9)
             assert state.velocity[4] == pytest.approx(-1 * RAD_PER_UNIT / 0.020, abs=1e-9)
@@ -177,8 +179,8 @@ def test_firmware_commands_reach_the_board_as_units_within_limits(tmp_path, node
         log = log_of(driver)
         assert 'non-finite value for hip_1' in log and 'non-finite value for ankle_4' in log
         assert 'expected 8 values' in log and 'got 7' in log and 'got 9' in log
-        _, _, values = probe.wait_status('servo bus', lambda *s: s[2]['commands rejected'] == '4')
-        assert values['commands clamped'] == '1'
+        probe.wait_status('servo bus', lambda *s: s[2]['commands rejected'] == '4'
+                          and s[2]['commands clamped'] == '1')
 
         # The step limit: ankle_3 from 560 to 400 units (0.82 rad) goes in steps of at most 0.3 rad.
         probe.spin_for(0.1)
@@ -213,7 +215,7 @@ def test_firmware_commands_reach_the_board_as_units_within_limits(tmp_path, node
         # Stopped (Ctrl-C): torque off on the way out, clean exit.
         node_processes.stop_all()
         assert driver.returncode == 0
-        assert fake.received_lines[-1] == b'detach_servos\n'
+        assert fake.wait_for(lambda: fake.received_lines[-1] == b'detach_servos\n', 2.0)
 
 
 def test_firmware_faults_watchdog_and_reconnect(tmp_path, node_processes, probe):
@@ -395,4 +397,5 @@ def test_dynamixel_error_bits_silence_and_unplug(tmp_path, node_processes, probe
         assert fake.wait_for(lambda: all(fake.register(i, ADDR_TORQUE_ENABLE) == 1 for i in range(1, 9)), 3.0)
         node_processes.stop_all()
         assert driver.returncode == 0
-        assert fake.instructions(SYNC_WRITE)[-1] == sync_write_packet(ADDR_TORQUE_ENABLE, 1, [0] * 8)
+        torque_off = sync_write_packet(ADDR_TORQUE_ENABLE, 1, [0] * 8)
+        assert fake.wait_for(lambda: fake.instructions(SYNC_WRITE)[-1] == torque_off, 2.0)

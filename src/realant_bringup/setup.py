@@ -25,6 +25,7 @@ setup(
             'calibrate_camera = realant_bringup.calibrate_camera:main',
             'make_boards = realant_bringup.make_boards:main',
             'scripted_gait = realant_bringup.scripted_gait_node:main',
+            'reward_monitor = realant_bringup.reward_monitor_node:main',
             'servo_driver = realant_bringup.servo_driver_node:main',
         ],
     },

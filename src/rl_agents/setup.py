@@ -21,6 +21,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
+            'learner = rl_agents.learner_node:main',
         ],
     },
 )

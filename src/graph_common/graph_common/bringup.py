@@ -6,6 +6,11 @@ node's output to its own log file, stops them all cleanly on Ctrl-C, and takes
 the whole graph down when a node it cannot do without dies. No orphans.
 
     tools/with_env ros2run graph_common bringup path/to/graph.yaml [--duration SECONDS] [--log-dir DIR]
+                                                [--param NODE:NAME:=VALUE ...]
+
+`--param learner:seed:=3` overrides one node parameter for this run: the
+overrides go into `<log-dir>/parameter_overrides.yaml`, given to every node
+after the graph file, so they win.
 
 The graph file
 --------------
@@ -108,6 +113,7 @@ EXIT_OK = 0
 EXIT_NODE_FAILED = 1
 EXIT_BAD_DESCRIPTION = 2
 
+PARAM_OVERRIDE_PATTERN = re.compile(r'^([A-Za-z_][A-Za-z0-9_]*):([A-Za-z_][A-Za-z0-9_.]*):=(.*)$')
 NODE_NAME_PATTERN = re.compile(r'^[A-Za-z_][A-Za-z0-9_]*$')
 NAMESPACE_PATTERN = re.compile(r'^/([A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*)?$')
 
@@ -211,6 +217,16 @@ def load_description(params_file: Path) -> GraphDescription:
 
     return GraphDescription(params_file.resolve(), namespace, nodes, required_names, exit_when, float(grace_period),
                             frozenset(console))
+
+
+def write_overrides(overrides: list[str], path: Path) -> Path:
+    """The --param overrides as a parameter file that rcl reads after the graph file (so it wins)."""
+    by_node: dict[str, dict] = {}
+    for override in overrides:
+        node, name, value = PARAM_OVERRIDE_PATTERN.match(override).groups()
+        by_node.setdefault(f'/**/{node}', {'ros__parameters': {}})['ros__parameters'][name] = yaml.safe_load(value)
+    path.write_text(yaml.safe_dump(by_node, sort_keys=False))
+    return path
 
 
 def check_rcl_accepts(params_file: Path) -> None:
@@ -352,6 +368,7 @@ class GraphRunner:
         self.log_dir = log_dir
         self.nodes: list[NodeProcess] = []
         self.stop_requests: list[int] = []  # signals received, appended by the handler
+        self.overrides_file: Path | None = None  # --param overrides, read after the graph file
 
     def _on_stop_signal(self, signum, _frame):
         self.stop_requests.append(signum)
@@ -366,7 +383,10 @@ class GraphRunner:
             command += ['-r', f'__ns:={self.description.namespace}']
         if spec.node_name:
             command += ['-r', f'__node:={spec.node_name}']
-        return command + ['--params-file', str(self.description.params_file)]
+        command += ['--params-file', str(self.description.params_file)]
+        if self.overrides_file is not None:
+            command += ['--params-file', str(self.overrides_file)]
+        return command
 
     def start_all(self) -> bool:
         """Start every node in order; False if one could not be started or a stop was requested meanwhile."""
@@ -445,7 +465,10 @@ class GraphRunner:
                 node.signal_group(signum)
             self._wait_for_groups(running, grace)
         for node in self.nodes:
-            returncode = node.poll()
+            try:
+                returncode = node.popen.wait(timeout=2.0)  # a SIGKILLed process takes a moment to be reaped
+            except subprocess.TimeoutExpired:
+                returncode = None
             if returncode is None:  # only after SIGKILL failed: a process stuck in the kernel
                 say(f'{node.spec.name} (pid {node.popen.pid}) did not exit even after SIGKILL')
             elif not node.exit_reported:
@@ -473,7 +496,12 @@ def parse_arguments(argv):
     parser.add_argument('--duration', type=float, metavar='SECONDS', help='stop everything cleanly after this long')
     parser.add_argument('--log-dir', type=Path, metavar='DIR',
                         help=f'where <node>.log files go (default: {DEFAULT_LOG_ROOT}/<UTC timestamp>/)')
+    parser.add_argument('--param', action='append', default=[], metavar='NODE:NAME:=VALUE',
+                        help='override one node parameter for this run (repeatable), e.g. learner:seed:=3')
     arguments = parser.parse_args(argv)
+    for override in arguments.param:
+        if not PARAM_OVERRIDE_PATTERN.match(override):
+            parser.error(f"--param '{override}' is not NODE:NAME:=VALUE")
     if arguments.duration is not None and not arguments.duration > 0:
         parser.error(f'--duration must be a positive number of seconds, not {arguments.duration:g}')
     return arguments
@@ -499,6 +527,13 @@ def main(argv=None) -> int:
     log_dir = arguments.log_dir or default_log_dir()
     log_dir.mkdir(parents=True, exist_ok=True)
     runner = GraphRunner(description, executables, log_dir)
+    if arguments.param:
+        runner.overrides_file = write_overrides(arguments.param, log_dir / 'parameter_overrides.yaml').resolve()
+        try:
+            check_rcl_accepts(runner.overrides_file)
+        except DescriptionError as error:
+            print(f'[bringup] error: --param: {error}', file=sys.stderr, flush=True)
+            return EXIT_BAD_DESCRIPTION
     runner.install_signal_handlers()
     say(f'graph {description.params_file}, namespace {description.namespace or "/"}, '
         f'{len(description.nodes)} nodes; logs in {log_dir.resolve()}')

@@ -428,8 +428,10 @@ class ServoDriver(Node):
             now = time.monotonic()
             if now - self._next_poll > self.feedback_period:
                 self._next_poll = now   # fell behind (a slow or silent bus): no burst of catch-up polls
-            if now < self._next_poll:
-                self.wake.wait(self._next_poll - now)   # a command wakes us early to write it
+            # Sleep until the next poll, or the next step of a goal ramp; a command wakes us early to write it.
+            wake_at = min(self._next_poll, self._next_ramp_step())
+            if now < wake_at:
+                self.wake.wait(wake_at - now)
                 self.wake.clear()
             feedback = None
             if time.monotonic() >= self._next_poll:
@@ -446,6 +448,14 @@ class ServoDriver(Node):
             self._check_silence()
         self.apply_torque()
         self.apply_goals()
+
+    def _next_ramp_step(self) -> float:
+        """Monotonic time at which apply_goals will move the goal again (inf when it has reached the target)."""
+        with self.lock:
+            target = self.target
+        if not self.torque_applied or self.ramp.goal is None or target is None or self.ramp.reached(target):
+            return math.inf
+        return self.ramp.last_move + self.ramp.period
 
     def _check_silence(self):
         with self.lock:

@@ -24,7 +24,7 @@ AGENTS = {
 def make_agent(name: str, obs_dim: int, action_dim: int, config_dict: dict | None = None, device=None):
     """Build the agent registered as `name` with hyperparameters from `config_dict` (defaults for the rest).
 
-    device: a torch device or None for CUDA when available, else CPU.
+    device: 'auto' or None (CUDA when available, else CPU), 'cpu', 'cuda', 'cuda:N' or a torch.device.
     """
     if name not in AGENTS:
         raise ValueError(f"unknown algorithm '{name}'; choose one of {', '.join(sorted(AGENTS))}")

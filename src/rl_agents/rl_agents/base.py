@@ -55,7 +55,7 @@ class OffPolicyAgent:
         self.obs_dim = int(obs_dim)
         self.action_dim = int(action_dim)
         self.config = config
-        self.device = pick_device() if device is None else torch.device(device)
+        self.device = pick_device('auto' if device is None else str(device))   # 'auto', 'cpu', 'cuda', a torch.device
         self.num_updates = 0            # gradient steps taken since training began
 
     @property
@@ -70,6 +70,8 @@ class OffPolicyAgent:
         if obs.shape[-1:] != (self.obs_dim,) or obs.ndim not in (1, 2):
             raise ValueError(f'observation of shape {obs.shape} given; this agent expects '
                              f'({self.obs_dim},) or (batch, {self.obs_dim})')
+        if not np.all(np.isfinite(obs)):
+            raise ValueError('observation contains NaN or infinity')
         obs_t = torch.as_tensor(obs, device=self.device)
         with torch.no_grad():
             action = self._policy_action(obs_t.reshape(-1, self.obs_dim), deterministic)

@@ -1,0 +1,57 @@
+# Training on the simulated RealAnt: `make run`.
+#   camera images -> aruco_pose -> pose, twist -> reward_monitor -> episode_status -> learner -> joint_commands
+# Every episode is recorded to runs/<run-id>/episode_NNNN.mcap by the episode logger; the learner keeps
+# its checkpoints, TensorBoard logs and learning curve in the same runs/<run-id>/.
+# Overrides for one run: bringup ... --param learner:algorithm:=td3 (the Makefile does this for
+# TASK, ALGO, EPISODES, SEED).
+bringup:
+  ros__parameters:
+    namespace: /realant
+    nodes: ["sim_bridge/realant_sim", "realant_bringup/aruco_pose", "realant_bringup/reward_monitor",
+            "rl_agents/learner", "graph_common/episode_logger"]
+    exit_when: learner          # the run is over when the learner has done its episodes
+    console: ["learner"]        # its progress display and summary on the terminal
+
+/**:
+  ros__parameters:
+    use_sim_time: true
+
+/**/realant_sim:
+  ros__parameters:
+    mode: lockstep
+    lockstep_timeout_s: 1.0     # while the learner trains, time crawls: one step per second
+    observation_latency_s: 0.1  # as measured on the real robot
+    image_noise_std: 2.0
+    joint_position_noise_std: 0.002
+    joint_velocity_noise_std: 0.02
+    servo_deadband_units: 1.0
+
+/**/aruco_pose:
+  ros__parameters:
+    smoothing_window: 3
+    velocity_window: 5
+
+/**/reward_monitor:
+  ros__parameters:
+    task: stand                 # stand | turn | walk
+    max_steps: 200              # 10 s at 20 Hz; the time limit is a truncation
+    reset_duration_s: 1.0
+    reset_service: /sim/realant/reset   # the simulated human who puts a flipped robot back
+    algorithm: redq
+    seed: 0
+
+/**/learner:
+  ros__parameters:
+    algorithm: redq
+    observation_spec: realant_bringup.observation_spec:RealAntObservationSpec
+    observation_frames: 4
+    episodes: 30
+    warmup_episodes: 2
+    seed: 0
+    run_dir: runs/latest
+    hyperparameters: "{utd_ratio: 20}"
+
+/**/episode_logger:
+  ros__parameters:
+    output_dir: runs
+    run_id: latest

@@ -1,0 +1,94 @@
+"""RealAnt as the learner sees it: which topics make an observation, and what an action means.
+
+The learner (rl_agents) is robot-agnostic. It loads this class by name (its
+`observation_spec` parameter) and only ever calls `attach`, `observation`,
+`reset`, `command` and reads `obs_dim` / `action_dim`.
+
+Observation, as in the RealAnt software: per control step 29 values,
+    torso linear velocity (3, m/s, arena frame), torso height (1, m),
+    angular velocity (3, rad/s, arena frame),
+    sin and cos of roll, pitch, yaw (6),
+    8 joint positions (rad), 8 joint velocities (rad/s),
+stacked over the last `frames` steps (newest first; at an episode's start the
+first step is repeated). Action: 8 values in [-1, 1], mapped linearly onto
+each joint's range, 0 = the neutral pose (servos at the middle).
+"""
+import collections
+import math
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped, TwistStamped
+from rclpy.qos import QoSProfile
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from graph_common import transforms as tf
+from graph_common.stamped_buffer import StampedBuffer
+from realant_bringup import robot_spec
+from realant_bringup.scripted_gait_node import joint_command_message
+
+FRAME_SIZE = 29
+
+
+def frame_vector(pose: PoseStamped, twist: TwistStamped, joints: JointState) -> np.ndarray:
+    p, o = pose.pose.position, pose.pose.orientation
+    v, w = twist.twist.linear, twist.twist.angular
+    roll, pitch, yaw = tf.quaternion_to_euler((o.x, o.y, o.z, o.w))
+    angles = (roll, pitch, yaw)
+    order = [list(joints.name).index(name) for name in robot_spec.JOINT_NAMES]
+    positions = [joints.position[i] for i in order]
+    velocities = [joints.velocity[i] for i in order] if len(joints.velocity) == len(joints.name) else [0.0] * 8
+    return np.array([v.x, v.y, v.z, p.z, w.x, w.y, w.z,
+                     *[math.sin(a) for a in angles], *[math.cos(a) for a in angles],
+                     *positions, *velocities], dtype=np.float64)
+
+
+def action_to_joint_targets(action) -> np.ndarray:
+    action = np.clip(robot_spec.validate_joint_vector(action, 'action'), -1.0, 1.0)
+    middle = (robot_spec.JOINT_UPPER + robot_spec.JOINT_LOWER) / 2.0
+    half_range = (robot_spec.JOINT_UPPER - robot_spec.JOINT_LOWER) / 2.0
+    return middle + action * half_range
+
+
+class RealAntObservationSpec:
+    action_dim = robot_spec.NUM_JOINTS
+    command_topic = 'joint_commands'
+    command_type = Float64MultiArray
+
+    def __init__(self, frames: int = 4, joint_state_tolerance_s: float = 0.05):
+        self.frames = int(frames)
+        self.obs_dim = FRAME_SIZE * self.frames
+        self.tolerance_ns = int(joint_state_tolerance_s * 1e9)
+        self.poses, self.twists, self.joints = StampedBuffer(), StampedBuffer(), StampedBuffer(200)
+        self.history = collections.deque(maxlen=self.frames)
+
+    def attach(self, node):
+        """Subscribe the topics this spec reads, on `node` (relative names: the robot's namespace)."""
+        reliable = QoSProfile(depth=50)
+        node.create_subscription(PoseStamped, 'pose', self.poses.add, reliable)
+        node.create_subscription(TwistStamped, 'twist', self.twists.add, reliable)
+        node.create_subscription(JointState, 'joint_states', self.joints.add, reliable)
+
+    def reset(self):
+        """A new episode: forget the frames of the last one."""
+        self.history.clear()
+
+    def observation(self, stamp_ns: int):
+        """The stacked observation at this control step, or None while a part of it has not arrived.
+
+        Call once per control step: a returned frame joins the stack.
+        """
+        pose, twist = self.poses.exact(stamp_ns), self.twists.exact(stamp_ns)
+        joints = self.joints.at_or_before(stamp_ns, self.tolerance_ns)
+        if pose is None or twist is None or joints is None:
+            return None
+        frame = frame_vector(pose, twist, joints)
+        if not self.history:
+            self.history.extend([frame] * self.frames)
+        else:
+            self.history.appendleft(frame)
+        return np.concatenate(self.history).astype(np.float32)
+
+    def command(self, action):
+        """The joint_commands message for an action in [-1, 1]^8."""
+        return joint_command_message(action_to_joint_targets(action))

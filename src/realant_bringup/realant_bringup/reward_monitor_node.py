@@ -1,0 +1,190 @@
+"""reward_monitor: RealAnt's episode authority.
+
+It turns the estimated torso `pose` and `twist` (never simulator ground
+truth) into one step record per control period on `episode_status`, and runs
+the episode life cycle:
+
+    reset --(learner ready)--> running --(time limit)--------> truncated --> reset
+                                   \\----(flipped, left the arena,
+                                          tracking lost)------> terminated --> reset
+
+`episode_status` (diagnostic_msgs/DiagnosticArray, reliable; the format is
+in graph_common.episode_status): one message per step, stamped with the
+step's observation. Step 0 of an episode has reward 0: a reward belongs to
+the step it arrives at, as the result of the action before it.
+
+The learner says when it is ready for an episode on `learner/next_episode`
+(std_msgs/Int64, transient local: the index it wants next, -1 while busy
+training). During a reset the monitor itself commands the servos to the
+neutral pose (the robot has no free reset); with `reset_service` set (the
+simulator's, standing in for a human), a robot that flipped or left the
+arena is also put back. If poses stop arriving mid-episode, the episode
+ends ('tracking_lost') and the robot is held still instead of acting on
+stale data.
+"""
+import math
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped, TwistStamped
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile
+from std_msgs.msg import Float64MultiArray, Int64
+from std_srvs.srv import Trigger
+
+from graph_common.episode_status import EpisodeStep
+from graph_common.parameters import described
+from graph_common.stamped_buffer import StampedBuffer, stamp_to_ns
+from realant_bringup import robot_spec, tasks
+from realant_bringup.scripted_gait_node import joint_command_message
+
+
+class RewardMonitor(Node):
+    def __init__(self):
+        super().__init__('reward_monitor')
+        defaults = tasks.TaskSettings()
+        self.declare_parameter('task', defaults.task, described('stand | turn | walk'))
+        self.declare_parameter('max_steps', 200, described('steps per episode (time limit: truncation)'))
+        self.declare_parameter('control_rate_hz', robot_spec.CONTROL_RATE_HZ, described('steps per second'))
+        self.declare_parameter('stand_height', defaults.stand_height, described('stand: target torso height, m'))
+        self.declare_parameter('turn_target_yaw', defaults.turn_target_yaw, described('turn: target yaw, rad'))
+        self.declare_parameter('walk_direction', defaults.walk_direction, described('walk: direction, rad'))
+        self.declare_parameter('max_tilt_deg', math.degrees(defaults.max_tilt), described('flipped beyond this'))
+        self.declare_parameter('arena_min', list(defaults.arena_min), described('x, y lower bounds, m'))
+        self.declare_parameter('arena_max', list(defaults.arena_max), described('x, y upper bounds, m'))
+        self.declare_parameter('pose_timeout_s', 0.5, described('no pose this long mid-episode: tracking lost'))
+        self.declare_parameter('reset_duration_s', 1.0, described('servos held at neutral between episodes'))
+        self.declare_parameter('reset_service', '', described("service putting the robot back ('' = none)"))
+        self.declare_parameter('wait_for_learner', True, described('start episodes only when the learner asks'))
+        self.declare_parameter('algorithm', '', described('recorded in episode_status for the logs'))
+        self.declare_parameter('seed', 0, described('recorded in episode_status for the logs'))
+        get = lambda name: self.get_parameter(name).value  # noqa: E731
+
+        self.settings = tasks.TaskSettings(
+            task=get('task'), stand_height=get('stand_height'), turn_target_yaw=get('turn_target_yaw'),
+            walk_direction=get('walk_direction'), max_tilt=math.radians(get('max_tilt_deg')),
+            arena_min=tuple(get('arena_min')), arena_max=tuple(get('arena_max')))
+        if self.settings.task not in tasks.TASKS:
+            raise ValueError(f"parameter 'task': unknown task '{self.settings.task}' (choose one of "
+                             f"{', '.join(tasks.TASKS)})")
+        self.max_steps = get('max_steps')
+        self.period_ns = int(1e9 / get('control_rate_hz'))
+        self.pose_timeout_ns = int(get('pose_timeout_s') * 1e9)
+        self.reset_duration_ns = int(get('reset_duration_s') * 1e9)
+        self.wait_for_learner = get('wait_for_learner')
+        self.labels = {'task': self.settings.task, 'algorithm': get('algorithm'), 'seed': str(get('seed'))}
+
+        reliable = QoSProfile(depth=50)
+        latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.poses = StampedBuffer()
+        self.status_pub = self.create_publisher(DiagnosticArray, 'episode_status', reliable)
+        self.command_pub = self.create_publisher(Float64MultiArray, 'joint_commands', reliable)
+        self.create_subscription(PoseStamped, 'pose', self._on_pose, reliable)
+        self.create_subscription(TwistStamped, 'twist', self._on_twist, reliable)
+        self.create_subscription(Int64, 'learner/next_episode', self._on_learner, latched)
+        self.reset_client = self.create_client(Trigger, get('reset_service')) if get('reset_service') else None
+        self.create_timer(1.0 / get('control_rate_hz'), self._tick)
+
+        self.phase = 'reset'
+        self.episode = 0
+        self.requested_episode = -1 if self.wait_for_learner else 0
+        self.step = 0
+        self.episode_return = 0.0
+        self.last_step_ns = None        # stamp of the last step's observation
+        self.last_pose_clock_ns = None  # node clock when the last pose arrived
+        self.reset_until_ns = None
+        self.needs_put_back = False
+
+    # --- inputs ---
+    def _on_learner(self, msg: Int64):
+        self.requested_episode = msg.data
+
+    def _on_pose(self, msg: PoseStamped):
+        self.poses.add(msg)
+        self.last_pose_clock_ns = self.get_clock().now().nanoseconds
+
+    def _on_twist(self, twist: TwistStamped):
+        """A step happens when a twist arrives: its pose (same stamp) came just before it."""
+        if self.phase != 'running':
+            return
+        stamp = stamp_to_ns(twist.header.stamp)
+        pose = self.poses.exact(stamp)
+        if pose is None:
+            return
+        if self.last_step_ns is not None and stamp - self.last_step_ns < 0.9 * self.period_ns:
+            return   # the camera runs faster than the control rate: one step per control period
+        p, o, v = pose.pose.position, pose.pose.orientation, twist.twist.linear
+        position, quaternion = np.array([p.x, p.y, p.z]), (o.x, o.y, o.z, o.w)
+        reward = 0.0 if self.last_step_ns is None else tasks.reward(self.settings, position, quaternion,
+                                                                    (v.x, v.y, v.z))
+        if self.last_step_ns is not None:
+            self.step += 1
+        self.last_step_ns = stamp
+        self.episode_return += reward
+        reason = tasks.termination_reason(self.settings, position, quaternion)
+        if reason:
+            self._end_episode(twist.header.stamp, reward, terminated=True, reason=reason)
+        elif self.step >= self.max_steps:
+            self._end_episode(twist.header.stamp, reward, terminated=False, reason='time_limit')
+        else:
+            self._publish_status(twist.header.stamp, reward)
+
+    # --- life cycle ---
+    def _tick(self):
+        now = self.get_clock().now().nanoseconds
+        if self.phase == 'running':
+            if self.last_pose_clock_ns is not None and now - self.last_pose_clock_ns > self.pose_timeout_ns:
+                self.get_logger().warn('no pose for too long: ending the episode and holding the robot still')
+                self._end_episode(self.get_clock().now().to_msg(), 0.0, terminated=True, reason='tracking_lost')
+            return
+        # reset phase: command the neutral pose for reset_duration, then start when the learner asks.
+        # (Commands stop after that: the servos hold, and a lockstep simulator idles while the learner trains.)
+        if self.reset_until_ns is None or now < self.reset_until_ns:
+            self.command_pub.publish(joint_command_message(robot_spec.NEUTRAL_POSE))
+        if self.reset_until_ns is None:
+            self.reset_until_ns = now + self.reset_duration_ns
+            if self.needs_put_back and self.reset_client is not None:
+                self.reset_client.call_async(Trigger.Request())
+            self.needs_put_back = False
+        if now >= self.reset_until_ns and self.requested_episode >= 0:
+            self._start_episode(self.requested_episode)
+
+    def _start_episode(self, index):
+        self.episode, self.phase = index, 'running'
+        self.step, self.episode_return, self.last_step_ns = 0, 0.0, None
+        self.last_pose_clock_ns = self.get_clock().now().nanoseconds
+        self.reset_until_ns = None
+        if self.wait_for_learner:
+            self.requested_episode = -1    # the learner asks again for the one after
+        self.get_logger().info(f'episode {index} starts ({self.settings.task})')
+
+    def _end_episode(self, stamp, reward, terminated, reason):
+        self._publish_status(stamp, reward, terminated=terminated, truncated=not terminated, reason=reason)
+        self.get_logger().info(f'episode {self.episode} {reason}: {self.step} steps, return {self.episode_return:.3f}')
+        self.phase = 'reset'
+        self.needs_put_back = reason in ('flipped', 'left_arena', 'tracking_lost')
+        self.command_pub.publish(joint_command_message(robot_spec.NEUTRAL_POSE))
+        if not self.wait_for_learner:
+            self.requested_episode = self.episode + 1
+
+    def _publish_status(self, stamp, reward, terminated=False, truncated=False, reason=''):
+        step = EpisodeStep(self.episode, self.step, reward, self.episode_return, terminated, truncated, reason,
+                           self.labels)
+        self.status_pub.publish(step.to_message(stamp, hardware_id=self.get_namespace()))
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = RewardMonitor()
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,262 @@
+"""learner: acts at the control rate, trains between episodes, resumes after a crash.
+
+Robot-agnostic. What the robot is comes from its package's observation spec
+(parameter `observation_spec`, 'module:Class'; for RealAnt
+realant_bringup.observation_spec:RealAntObservationSpec): the spec subscribes
+the topics an observation is made of, builds the vector for a stamp, and
+turns an action in [-1, 1] into the robot's command message.
+
+Per control step (an `episode_status` message from the reward monitor,
+graph_common.episode_status): observation at the step's stamp → store the
+transition (previous observation, previous action, this step's reward, this
+observation, terminated) → act (uniform random during the warm-up episodes,
+then the policy) → publish the command.
+
+Between episodes, while the robot stands idle (the anchors' scheme; training
+at an update-to-data ratio of 20 cannot keep pace with 20 Hz on a CPU), it
+makes `utd_ratio × steps` updates, logs to TensorBoard, and saves a
+checkpoint (agent, replay buffer, counters, RNG states) so a crash or
+Ctrl-C loses at most the episode in progress. Then it asks the monitor for
+the next episode on `learner/next_episode` (std_msgs/Int64, transient local;
+-1 while busy). After `episodes` episodes it writes the learning curve PNG,
+prints a summary and exits.
+"""
+import importlib
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import rclpy
+import yaml
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile
+from diagnostic_msgs.msg import DiagnosticArray
+from std_msgs.msg import Int64
+from tqdm import tqdm
+
+from graph_common import episode_status
+from graph_common.parameters import described
+from graph_common.stamped_buffer import stamp_to_ns
+from graph_common.throttled_log import ThrottledLog
+from rl_agents import make_agent
+from rl_agents.checkpoint import load_latest, save_checkpoint, seed_everything
+from rl_agents.learning_curve import append_episode, plot_learning_curve, read_episodes
+from rl_agents.replay_buffer import ReplayBuffer
+
+
+def load_class(path: str):
+    module_name, _, class_name = path.partition(':')
+    if not class_name:
+        raise ValueError(f"'{path}' is not 'package.module:Class'")
+    return getattr(importlib.import_module(module_name), class_name)
+
+
+class Learner(Node):
+    def __init__(self):
+        super().__init__('learner')
+        self.declare_parameter('algorithm', 'redq', described('redq | td3 | sac'))
+        self.declare_parameter('hyperparameters', '{}', described('YAML mapping of algorithm settings'))
+        self.declare_parameter('observation_spec', 'realant_bringup.observation_spec:RealAntObservationSpec',
+                               described("the robot's observation spec, 'module:Class'"))
+        self.declare_parameter('observation_frames', 4, described('control steps stacked in an observation'))
+        self.declare_parameter('episodes', 30, described('episodes to run (counting resumed ones), then exit'))
+        self.declare_parameter('warmup_episodes', 3, described('episodes of uniform random actions first'))
+        self.declare_parameter('seed', 0, described('seed of every random generator'))
+        self.declare_parameter('run_dir', 'runs/latest', described('checkpoints, TensorBoard, curve'))
+        self.declare_parameter('buffer_capacity', 200_000, described('replay buffer size, transitions'))
+        self.declare_parameter('max_updates_per_episode', 0, described('cap on updates between episodes (0 = none)'))
+        self.declare_parameter('control_rate_hz', 20.0, described('for practice time in the curve'))
+        self.declare_parameter('device', '', described("torch device ('' = CUDA when available, else CPU)"))
+        get = lambda name: self.get_parameter(name).value  # noqa: E731
+
+        self.algorithm = get('algorithm')
+        self.episodes = get('episodes')
+        self.warmup_episodes = get('warmup_episodes')
+        self.max_updates = get('max_updates_per_episode')
+        self.control_rate = get('control_rate_hz')
+        self.run_dir = Path(get('run_dir'))
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.log = ThrottledLog(self.get_logger())
+        seed_everything(get('seed'))
+        self.rng = np.random.default_rng(get('seed'))
+
+        self.spec = load_class(get('observation_spec'))(frames=get('observation_frames'))
+        self.spec.attach(self)
+        hyperparameters = yaml.safe_load(get('hyperparameters')) or {}
+        self.agent = make_agent(self.algorithm, self.spec.obs_dim, self.spec.action_dim, hyperparameters,
+                                device=get('device') or None)
+        self.buffer = ReplayBuffer((self.spec.obs_dim,), self.spec.action_dim, get('buffer_capacity'),
+                                   seed=get('seed'))
+        self.counters = {'episode': 0, 'env_steps': 0}
+        checkpoint = load_latest(self.run_dir)
+        if checkpoint is not None:
+            self.counters = checkpoint.restore(self.agent, self.buffer)
+            self.get_logger().info(f'resumed from {checkpoint.path}: episode {self.counters["episode"]}, '
+                                   f'{len(self.buffer)} transitions, {self.agent.num_updates} updates')
+        from torch.utils.tensorboard import SummaryWriter
+        self.tensorboard = SummaryWriter(str(self.run_dir / 'tensorboard'))
+
+        reliable = QoSProfile(depth=50)
+        latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.command_pub = self.create_publisher(self.spec.command_type, self.spec.command_topic, reliable)
+        self.next_episode_pub = self.create_publisher(Int64, 'learner/next_episode', latched)
+        self.create_subscription(DiagnosticArray, 'episode_status', self._on_status, reliable)
+        # Observations can complete a moment after their step's status: retry on the wall clock
+        # (in lockstep, simulated time stands still while this node has not acted).
+        self.create_timer(0.005, self._retry_pending, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+        self.current_episode = None
+        self.pending = None             # (stamp_ns, EpisodeStep, wall deadline) waiting for its observation
+        self.previous = None            # (observation, action) of the last step
+        self.episode_steps = 0
+        self.skipped_steps = 0
+        self.done = False
+        self.progress = tqdm(total=self.episodes, initial=min(self.counters['episode'], self.episodes),
+                             desc=f'{self.algorithm} episodes', unit='ep', dynamic_ncols=True)
+        self._ask_for_episode()
+
+    # --- the control loop ---
+    def _on_status(self, message: DiagnosticArray):
+        try:
+            step = episode_status.parse(message)
+        except ValueError as error:
+            self.log.error(f'ignoring episode_status: {error}')
+            return
+        if self.done or step.episode != self.counters['episode']:
+            return   # not the episode this learner asked for (e.g. a resumed run's monitor is behind)
+        self.pending = (stamp_to_ns(message.header.stamp), step, time.monotonic() + 0.25)
+        self._retry_pending()
+
+    def _retry_pending(self):
+        if self.pending is None:
+            return
+        stamp, step, deadline = self.pending
+        observation = self.spec.observation(stamp)
+        if observation is None:
+            if time.monotonic() > deadline:
+                self.pending = None
+                self.skipped_steps += 1
+                self.log.warn(f'step {step.step}: observation incomplete after 0.25 s; the last command stands')
+            return
+        self.pending = None
+        self._step(observation, step)
+
+    def _step(self, observation, step):
+        if self.previous is not None:
+            previous_observation, previous_action = self.previous
+            self.buffer.add(previous_observation, previous_action, step.reward, observation, step.terminated)
+            self.counters['env_steps'] += 1
+            self.episode_steps += 1
+        if step.done:
+            self._end_episode(step)
+            return
+        if self.counters['episode'] < self.warmup_episodes:
+            action = self.rng.uniform(-1.0, 1.0, self.spec.action_dim)
+        else:
+            action = self.agent.act(observation)
+        self.command_pub.publish(self.spec.command(action))
+        self.previous = (observation, action)
+
+    # --- between episodes ---
+    def _end_episode(self, step):
+        episode = self.counters['episode']
+        self.next_episode_pub.publish(Int64(data=-1))      # busy: the robot stands while we train
+        self.counters['episode'] = episode + 1
+        updates = 0
+        if episode + 1 >= self.warmup_episodes and len(self.buffer) >= self.agent.config.batch_size:
+            updates = self.agent.updates_per_env_step * self.episode_steps
+            if self.max_updates:
+                updates = min(updates, self.max_updates)
+        record = {'episode': episode, 'return': step.episode_return, 'steps': self.episode_steps,
+                  'reason': step.reason, 'terminated': step.terminated, 'warmup': episode < self.warmup_episodes,
+                  'env_steps': self.counters['env_steps'], 'updates': updates}
+        append_episode(self.run_dir, record)
+        # The episode's transitions are safe on disk before training starts: a crash or Ctrl-C
+        # during training loses at most those updates, never the practice.
+        save_checkpoint(self.run_dir, self.agent, self.buffer, self.counters)
+        started = time.perf_counter()
+        metrics = self._train(updates) if updates else {}
+        seconds = time.perf_counter() - started
+        if not rclpy.ok():
+            return   # interrupted while training
+        if updates:
+            save_checkpoint(self.run_dir, self.agent, self.buffer, self.counters)
+        self._log_tensorboard(record, metrics, updates / seconds if seconds > 0 else 0.0)
+        self.progress.update(1)
+        self.progress.set_postfix_str(f'return {step.episode_return:.3f} | steps {self.episode_steps} | '
+                                      f'{updates / seconds if seconds else 0:.0f} updates/s', refresh=True)
+        self.previous, self.episode_steps = None, 0
+        self.spec.reset()
+        self._ask_for_episode()
+
+    def _train(self, updates):
+        """`updates` gradient steps in chunks, with a progress bar; stops early on shutdown."""
+        metrics, chunk, done = {}, 50, 0
+        with tqdm(total=updates, desc='  training', unit='upd', leave=False, dynamic_ncols=True) as bar:
+            while done < updates and rclpy.ok():
+                n = min(chunk, updates - done)
+                metrics = self.agent.update(self.buffer, n)
+                done += n
+                bar.update(n)
+        return metrics
+
+    def _log_tensorboard(self, record, metrics, updates_per_second):
+        steps = record['env_steps']
+        self.tensorboard.add_scalar('train/updates_per_second', updates_per_second, steps)
+        self.tensorboard.add_scalar('episode/return', record['return'], steps)
+        self.tensorboard.add_scalar('episode/length', record['steps'], steps)
+        self.tensorboard.add_scalar('episode/practice_minutes', steps / self.control_rate / 60.0, steps)
+        for key, value in metrics.items():
+            self.tensorboard.add_scalar(f'train/{key}', value, steps)
+        self.tensorboard.flush()
+
+    def _ask_for_episode(self):
+        if self.counters['episode'] >= self.episodes:
+            self._finish()
+            return
+        self.current_episode = self.counters['episode']
+        self.next_episode_pub.publish(Int64(data=self.counters['episode']))
+
+    def _finish(self):
+        self.done = True
+        self.progress.close()
+        curve = plot_learning_curve(self.run_dir, f'{self.algorithm} on {self.get_namespace()}', self.control_rate)
+        episodes = read_episodes(self.run_dir)
+        returns = [e['return'] for e in episodes]
+        minutes = sum(e['steps'] for e in episodes) / self.control_rate / 60.0
+        best = max(returns) if returns else float('nan')
+        last = np.mean(returns[-5:]) if returns else float('nan')
+        print('\n'.join([
+            '',
+            f'=== {self.algorithm}: {len(episodes)} episodes, {minutes:.1f} minutes of practice ===',
+            f'  return: first {returns[0]:.3f}, best {best:.3f}, mean of the last 5 {last:.3f}' if returns else '',
+            f'  updates: {self.agent.num_updates}, transitions in the buffer: {len(self.buffer)}',
+            f'  steps skipped for an incomplete observation: {self.skipped_steps}',
+            f'  learning curve: {curve}',
+            f'  TensorBoard:    tensorboard --logdir {self.run_dir / "tensorboard"}',
+            f'  checkpoints:    {self.run_dir / "checkpoints"}',
+            f'  summary JSON:   {self.run_dir / "summary.json"}',
+        ]), flush=True)
+        (self.run_dir / 'summary.json').write_text(json.dumps({
+            'algorithm': self.algorithm, 'episodes': len(episodes), 'practice_minutes': minutes,
+            'returns': returns, 'updates': self.agent.num_updates}, indent=2))
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = Learner()
+    try:
+        while rclpy.ok() and not node.done:
+            rclpy.spin_once(node, timeout_sec=0.1)
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+        pass
+    finally:
+        node.tensorboard.close()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()
