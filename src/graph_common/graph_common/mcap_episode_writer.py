@@ -65,7 +65,7 @@ SCHEMA_ENCODING = 'ros2msg'
 MESSAGE_ENCODING = 'cdr'
 EPISODE_METADATA_NAME = 'episode'
 
-_EPISODE_FILE = re.compile(r'^episode_(\d+)(?:_partial)?\.mcap$')
+_EPISODE_FILE = re.compile(r'^episode_(\d+)(?:_partial(?:_\d+)?)?\.mcap$')
 
 # rmw's "infinite" duration, as Fast DDS reports it: INT64_MAX nanoseconds.
 _INFINITE_NS = 2**63 - 1
@@ -355,6 +355,14 @@ class EpisodeRecorder:
     def _index_taken(self, index: int) -> bool:
         return self._path(index).exists() or self._path(index, partial=True).exists()
 
+    def _free_partial_path(self, index: int) -> Path:
+        """episode_<NNNN>_partial.mcap, or _partial_<K> when an earlier stop left one already."""
+        path, attempt = self._path(index, partial=True), 1
+        while path.exists():
+            attempt += 1
+            path = self.run_dir / f'episode_{index:04d}_partial_{attempt}.mcap'
+        return path
+
     def _first_free_index(self) -> int:
         indices = [int(m.group(1)) for m in (_EPISODE_FILE.match(p.name) for p in self.run_dir.iterdir()) if m]
         return max(indices) + 1 if indices else 0
@@ -369,9 +377,12 @@ class EpisodeRecorder:
         self._file = EpisodeFile(self._path(self._file_index), self.chunk_size)
 
     def _adopt_episode(self, episode: int):
-        """Name the open file after the monitor's episode index, if that name is free."""
+        """Name the open file after the monitor's episode index, unless that episode is already recorded.
+
+        A partial file of the same index (an episode cut short by an earlier stop) does not block it.
+        """
         self._file_episode = episode
-        if episode == self._file_index or episode < 0 or self._index_taken(episode):
+        if episode == self._file_index or episode < 0 or self._path(episode).exists():
             return
         target = self._path(episode)
         os.rename(self._file.path, target)
@@ -411,7 +422,7 @@ class EpisodeRecorder:
             size = episode_file.finish(metadata)
             final_path = episode_file.path
             if partial:
-                final_path = self._path(self._file_index, partial=True)
+                final_path = self._free_partial_path(self._file_index)
                 os.rename(episode_file.path, final_path)
         except Exception as error:
             self.write_errors += 1

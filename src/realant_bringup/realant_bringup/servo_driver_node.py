@@ -416,7 +416,8 @@ class ServoDriver(Node):
         if not self.context.ok():
             return   # shutting down: the port closing under us is expected
         if first:
-            self.get_logger().error(f'{message}; retrying every {next_try:g} s or less')
+            self.get_logger().error(f'{message}; retrying with back-off ({RECONNECT_BACKOFF_S[0]:g} s growing '
+                                    f'to {RECONNECT_BACKOFF_S[-1]:g} s)')
         else:
             self.get_logger().warning(f'{message}; next try in {next_try:g} s', throttle_duration_sec=10.0)
 

@@ -81,7 +81,11 @@ class DynamixelBackend(ServoBackend):
             raise BackendError(f"cannot open Dynamixel adapter port '{self.port}': {error}") from error
         self.port_handler = port_handler
         self._bus_silent = False
-        self._check_models()
+        try:
+            self._check_models()
+        except BackendError:
+            self.close()
+            raise
 
     def _check_models(self):
         """Ping every servo once: say which ids are missing or are not AX-12As (not fatal: feedback will tell)."""
@@ -91,7 +95,8 @@ class DynamixelBackend(ServoBackend):
             if result != sdk.COMM_SUCCESS:
                 missing.append(servo_id)
                 if servo_id == self.servo_ids[0]:
-                    break    # a silent bus: don't wait for every id
+                    missing.append('(the others not tried: the bus looks silent)')
+                    break    # don't wait out a timeout for every id
             elif model != AX12A_MODEL_NUMBER:
                 self.logger.warning(f'servo id {servo_id} on {self.port} has model number {model}, '
                                     f'not an AX-12A ({AX12A_MODEL_NUMBER}): check the ids')

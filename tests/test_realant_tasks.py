@@ -1,0 +1,68 @@
+"""RealAnt rewards and terminations against hand-computed values."""
+import math
+
+import numpy as np
+import pytest
+
+from graph_common import transforms as tf
+from realant_bringup import tasks
+from realant_bringup.observation_spec import action_to_joint_targets
+from realant_bringup import robot_spec
+
+
+def quat_from_euler(roll, pitch, yaw):
+    R = tf.rotvec_to_matrix([0, 0, yaw]) @ tf.rotvec_to_matrix([0, pitch, 0]) @ tf.rotvec_to_matrix([roll, 0, 0])
+    return tf.matrix_to_quaternion(R)
+
+
+UPRIGHT = quat_from_euler(0.0, 0.0, 0.0)
+
+
+def test_walk_reward_is_the_velocity_along_the_walk_direction():
+    settings = tasks.TaskSettings(task='walk')
+    assert tasks.reward(settings, [0.3, 0, 0.12], UPRIGHT, [0.25, 0.1, 0.0]) == pytest.approx(0.25)
+    assert tasks.reward(settings, [0.3, 0, 0.12], UPRIGHT, [-0.1, 0.0, 0.3]) == pytest.approx(-0.1)
+    sideways = tasks.TaskSettings(task='walk', walk_direction=math.pi / 2)
+    assert tasks.reward(sideways, [0.3, 0, 0.12], UPRIGHT, [0.25, 0.1, 0.0]) == pytest.approx(0.1)
+
+
+def test_stand_reward_is_minus_squared_height_error():
+    settings = tasks.TaskSettings(task='stand')
+    assert tasks.reward(settings, [0.3, 0, 0.12], UPRIGHT, [0, 0, 0]) == pytest.approx(0.0)
+    assert tasks.reward(settings, [0.3, 0, 0.10], UPRIGHT, [0, 0, 0]) == pytest.approx(-0.0004)
+    assert tasks.reward(settings, [0.3, 0, 0.15], UPRIGHT, [0, 0, 0]) == pytest.approx(-0.0009)
+
+
+def test_turn_reward_is_minus_squared_wrapped_yaw_error():
+    settings = tasks.TaskSettings(task='turn', turn_target_yaw=math.pi / 2)
+    assert tasks.reward(settings, [0.3, 0, 0.12], quat_from_euler(0, 0, math.pi / 2), [0, 0, 0]) == \
+        pytest.approx(0.0, abs=1e-12)
+    assert tasks.reward(settings, [0.3, 0, 0.12], UPRIGHT, [0, 0, 0]) == pytest.approx(-(math.pi / 2) ** 2)
+    # yaw = -170° is 100° from +90° the short way round (wrapped), not 260°.
+    assert tasks.reward(settings, [0.3, 0, 0.12], quat_from_euler(0, 0, math.radians(-170)), [0, 0, 0]) == \
+        pytest.approx(-math.radians(100) ** 2)
+
+
+def test_terminations_flipped_and_left_arena():
+    settings = tasks.TaskSettings()
+    assert tasks.termination_reason(settings, [0.3, 0, 0.12], UPRIGHT) == ''
+    assert tasks.termination_reason(settings, [0.3, 0, 0.05], quat_from_euler(math.radians(70), 0, 0)) == 'flipped'
+    assert tasks.termination_reason(settings, [0.3, 0, 0.05], quat_from_euler(0, math.radians(-80), 1.0)) == 'flipped'
+    assert tasks.termination_reason(settings, [0.9, 0, 0.12], UPRIGHT) == 'left_arena'
+    assert tasks.termination_reason(settings, [0.3, -0.5, 0.12], UPRIGHT) == 'left_arena'
+
+
+def test_unknown_task_is_an_error_naming_it():
+    with pytest.raises(ValueError, match="unknown task 'dance'"):
+        tasks.reward(tasks.TaskSettings(task='dance'), [0, 0, 0], UPRIGHT, [0, 0, 0])
+
+
+def test_actions_map_onto_the_joint_ranges_with_zero_at_neutral():
+    np.testing.assert_allclose(action_to_joint_targets(np.zeros(8)), robot_spec.NEUTRAL_POSE, atol=1e-12)
+    np.testing.assert_allclose(action_to_joint_targets(np.ones(8)), robot_spec.JOINT_UPPER)
+    np.testing.assert_allclose(action_to_joint_targets(-np.ones(8)), robot_spec.JOINT_LOWER)
+    np.testing.assert_allclose(action_to_joint_targets(5 * np.ones(8)), robot_spec.JOINT_UPPER)  # clamped
+    with pytest.raises(ValueError, match='non-finite'):
+        action_to_joint_targets([0.0] * 7 + [float('nan')])
+    with pytest.raises(ValueError, match='expected 8 values'):
+        action_to_joint_targets([0.0] * 6)

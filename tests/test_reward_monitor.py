@@ -1,0 +1,116 @@
+"""The RealAnt reward monitor as a process: steps, rewards, episode boundaries, truncation vs termination."""
+import math
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped, TwistStamped
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import DurabilityPolicy, QoSProfile
+from std_msgs.msg import Float64MultiArray, Int64
+
+from conftest import spin_until
+from graph_common import episode_status
+from realant_bringup import robot_spec
+
+
+class FakePerception:
+    """Plays aruco_pose (pose + twist at 20 Hz) and the learner's episode requests."""
+
+    def __init__(self, node, executor):
+        self.node, self.executor = node, executor
+        reliable = QoSProfile(depth=50)
+        self.pose_pub = node.create_publisher(PoseStamped, '/realant/pose', reliable)
+        self.twist_pub = node.create_publisher(TwistStamped, '/realant/twist', reliable)
+        self.request_pub = node.create_publisher(
+            Int64, '/realant/learner/next_episode', QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        self.steps, self.commands = [], []
+        node.create_subscription(DiagnosticArray, '/realant/episode_status',
+                                 lambda m: self.steps.append(episode_status.parse(m)), reliable)
+        node.create_subscription(Float64MultiArray, '/realant/joint_commands',
+                                 lambda m: self.commands.append(list(m.data)), reliable)
+
+    def request(self, episode):
+        self.request_pub.publish(Int64(data=episode))
+
+    def frame(self, z=0.10, roll=0.0, vx=0.0):
+        stamp = self.node.get_clock().now().to_msg()
+        pose = PoseStamped()
+        pose.header.stamp, pose.header.frame_id = stamp, 'arena'
+        pose.pose.position.x, pose.pose.position.z = 0.3, z
+        pose.pose.orientation.x, pose.pose.orientation.w = math.sin(roll / 2), math.cos(roll / 2)
+        twist = TwistStamped()
+        twist.header = pose.header
+        twist.twist.linear.x = vx
+        self.pose_pub.publish(pose)
+        self.twist_pub.publish(twist)
+        spin_until(self.executor, lambda: False, 0.05)
+
+    def episode(self, index):
+        return [s for s in self.steps if s.episode == index]
+
+
+@pytest.fixture
+def monitor(rclpy_context, node_processes):
+    proc = node_processes.start('realant_bringup', 'reward_monitor', '-p', 'task:=stand', '-p', 'max_steps:=10',
+                                '-p', 'reset_duration_s:=0.2', '-p', 'pose_timeout_s:=0.4', namespace='/realant')
+    node = rclpy.create_node('monitor_probe', context=rclpy_context)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    fake = FakePerception(node, executor)
+    assert spin_until(executor, lambda: fake.pose_pub.get_subscription_count() > 0
+                      and fake.request_pub.get_subscription_count() > 0, timeout=20)
+    yield fake, proc
+    node.destroy_node()
+
+
+def run_until(fake, predicate, timeout=10.0, **frame):
+    deadline = time.monotonic() + timeout
+    while not predicate() and time.monotonic() < deadline:
+        fake.frame(**frame)
+    return predicate()
+
+
+def test_time_limit_truncates_with_the_right_rewards(monitor):
+    fake, proc = monitor
+    fake.request(0)
+    assert run_until(fake, lambda: any(s.done for s in fake.episode(0)))
+    steps = fake.episode(0)
+    assert [s.step for s in steps] == list(range(11))          # step 0 plus 10 rewarded steps
+    assert steps[0].reward == 0.0
+    assert all(s.reward == pytest.approx(-(0.10 - 0.12) ** 2) for s in steps[1:])
+    last = steps[-1]
+    assert last.truncated and not last.terminated and last.reason == 'time_limit'
+    assert last.episode_return == pytest.approx(10 * -(0.02 ** 2))
+    assert not any(s.done for s in steps[:-1])
+    # Between episodes the monitor itself holds the robot at the neutral pose.
+    commands_before = len(fake.commands)
+    run_until(fake, lambda: len(fake.commands) > commands_before + 2, timeout=3)
+    np.testing.assert_allclose(fake.commands[-1], robot_spec.NEUTRAL_POSE)
+    assert proc.poll() is None
+
+
+def test_flipped_torso_terminates_and_the_next_episode_waits_for_the_learner(monitor):
+    fake, _ = monitor
+    fake.request(0)
+    assert run_until(fake, lambda: len(fake.episode(0)) >= 3)
+    assert run_until(fake, lambda: any(s.done for s in fake.episode(0)), roll=math.radians(80))
+    last = fake.episode(0)[-1]
+    assert last.terminated and not last.truncated and last.reason == 'flipped'
+    # No episode 1 until the learner asks for it, however long poses keep coming.
+    run_until(fake, lambda: False, timeout=1.0)
+    assert not fake.episode(1)
+    fake.request(1)
+    assert run_until(fake, lambda: len(fake.episode(1)) >= 2)
+    assert fake.episode(1)[0].step == 0
+
+
+def test_poses_that_stop_arriving_end_the_episode(monitor):
+    fake, _ = monitor
+    fake.request(0)
+    assert run_until(fake, lambda: len(fake.episode(0)) >= 3)
+    spin_until(fake.executor, lambda: any(s.done for s in fake.episode(0)), timeout=3)   # no more frames
+    last = fake.episode(0)[-1]
+    assert last.terminated and last.reason == 'tracking_lost'

@@ -1,0 +1,101 @@
+"""End to end: the whole RealAnt training graph in lockstep, every episode to MCAP, and a resumed run."""
+import json
+import subprocess
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+GRAPH = """
+bringup:
+  ros__parameters:
+    namespace: /realant
+    nodes: ["sim_bridge/realant_sim", "realant_bringup/aruco_pose", "realant_bringup/reward_monitor",
+            "rl_agents/learner", "graph_common/episode_logger"]
+    exit_when: learner
+/**:
+  ros__parameters:
+    use_sim_time: true
+/**/realant_sim:
+  ros__parameters:
+    mode: lockstep
+    lockstep_timeout_s: 0.5
+/**/reward_monitor:
+  ros__parameters:
+    task: walk
+    max_steps: 15
+    reset_duration_s: 0.3
+    reset_service: /sim/realant/reset
+    algorithm: td3
+    seed: 5
+/**/learner:
+  ros__parameters:
+    algorithm: td3
+    episodes: {episodes}
+    warmup_episodes: 1
+    seed: 5
+    run_dir: {run_dir}
+    max_updates_per_episode: 30
+    hyperparameters: "{{hidden_sizes: [32, 32], batch_size: 8}}"
+/**/episode_logger:
+  ros__parameters:
+    output_dir: {output_dir}
+    run_id: run
+"""
+
+TOPICS = {'/realant/camera/image_raw', '/realant/camera/camera_info', '/realant/joint_states',
+          '/realant/joint_commands', '/realant/pose', '/realant/twist', '/realant/episode_status', '/clock'}
+
+
+def run_graph(tmp_path: Path, episodes: int):
+    graph = tmp_path / f'graph_{episodes}.yaml'
+    graph.write_text(GRAPH.format(episodes=episodes, run_dir=tmp_path / 'run', output_dir=tmp_path))
+    return subprocess.run(['ros2run', 'graph_common', 'bringup', str(graph), '--log-dir',
+                           str(tmp_path / f'logs_{episodes}')], capture_output=True, text=True, timeout=240)
+
+
+def read_mcap(path: Path):
+    with open(path, 'rb') as f:
+        reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
+        header = reader.get_header()
+        topics = {channel.topic for channel in reader.get_summary().channels.values()}
+        metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        statuses = [decoded for _, channel, _, decoded in reader.iter_decoded_messages(topics=['/realant/episode_status'])]
+    return header, topics, metadata, statuses
+
+
+@pytest.mark.timeout(600)
+def test_training_graph_logs_every_episode_and_resumes(ros_domain, tmp_path):
+    result = run_graph(tmp_path, episodes=2)
+    assert result.returncode == 0, result.stdout + result.stderr
+    run = tmp_path / 'run'
+    files = sorted(run.glob('episode_*.mcap'))
+    finished = [f for f in files if 'partial' not in f.name]
+    assert [f.name for f in finished] == ['episode_0000.mcap', 'episode_0001.mcap'], files
+    for index, path in enumerate(finished):
+        header, topics, metadata, statuses = read_mcap(path)
+        assert header.profile == 'ros2'
+        assert TOPICS <= topics, f'{path.name} lacks {TOPICS - topics}'
+        done = [s for s in statuses if s.status[0].message in ('terminated', 'truncated')]
+        assert len(done) == 1, f'{path.name}: one episode per file'
+        episode = metadata['episode']
+        assert int(episode['episode']) == index and episode['task'] == 'walk' and episode['algorithm'] == 'td3'
+        assert float(episode['return']) == pytest.approx(float(dict((kv.key, kv.value)
+                                                                    for kv in done[0].status[0].values)['return']))
+    records = [json.loads(line) for line in (run / 'episodes.jsonl').read_text().splitlines()]
+    assert [r['episode'] for r in records] == [0, 1]
+    assert records[0]['warmup'] and not records[1]['warmup'] and records[1]['updates'] > 0
+    assert (run / 'learning_curve.png').stat().st_size > 1000
+    assert list((run / 'checkpoints').glob('ckpt_*'))
+    assert list((run / 'tensorboard').glob('events.out.tfevents.*'))
+
+    # Stopped after two episodes; asked for three, the same run continues with episode 2.
+    result = run_graph(tmp_path, episodes=3)
+    assert result.returncode == 0, result.stdout + result.stderr
+    records = [json.loads(line) for line in (run / 'episodes.jsonl').read_text().splitlines()]
+    assert [r['episode'] for r in records] == [0, 1, 2]
+    assert records[2]['env_steps'] > records[1]['env_steps']     # the buffer came back with the checkpoint
+    assert 'resumed from' in (tmp_path / 'logs_3' / 'learner.log').read_text()
+    assert (run / 'episode_0002.mcap').exists()
+    assert json.loads((run / 'summary.json').read_text())['episodes'] == 3
