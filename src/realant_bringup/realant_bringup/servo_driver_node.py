@@ -74,7 +74,7 @@ from realant_bringup.servo_backend import (LOAD_UNIT_FRACTION, SPEED_UNIT_RPM, B
                                            describe_error_bits)
 from realant_bringup.servo_dynamixel_backend import DynamixelBackend
 from realant_bringup.servo_firmware_backend import FirmwareBackend
-from sim_bridge.ax12_servo import CENTER_UNITS, UNITS_PER_RAD, AX12Parameters
+from realant_bringup.ax12 import CENTER_UNITS, STALL_TORQUE_NM, UNITS_PER_RAD
 
 BACKENDS = {'firmware': FirmwareBackend, 'dynamixel': DynamixelBackend}
 RECONNECT_BACKOFF_S = (0.5, 1.0, 2.0, 4.0)
@@ -110,7 +110,7 @@ class ServoCalibration:
 
     def to_effort(self, load_units) -> np.ndarray:
         """N·m, as the simulator reports: the AX-12A's load reading (a fraction of maximum torque) × stall torque."""
-        stall_torque = AX12Parameters().stall_torque
+        stall_torque = STALL_TORQUE_NM
         return self.signs * np.asarray(load_units, dtype=np.float64) * LOAD_UNIT_FRACTION * stall_torque
 
 

@@ -14,19 +14,19 @@ What the model keeps from the real servo (AX-12A e-Manual):
 
 All eight servos are handled together as numpy vectors.
 """
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-UNITS_PER_RAD = 1023.0 / math.radians(300.0)
-CENTER_UNITS = 512
+from realant_bringup.ax12 import CENTER_UNITS, NO_LOAD_SPEED_RAD_S, STALL_TORQUE_NM, UNITS_PER_RAD
+
+__all__ = ['AX12Parameters', 'AX12ServoBank', 'CENTER_UNITS', 'UNITS_PER_RAD', 'quantize']
 
 
 @dataclass
 class AX12Parameters:
-    stall_torque: float = 1.5                                  # N·m at 12 V
-    no_load_speed: float = 59.0 * 2.0 * math.pi / 60.0          # rad/s
+    stall_torque: float = STALL_TORQUE_NM                      # N·m at 12 V
+    no_load_speed: float = NO_LOAD_SPEED_RAD_S                  # rad/s
     torque_limit: float = 1.0                                   # fraction of stall torque (register 34)
     deadband_units: float = 1.0                                 # compliance margin
     compliance_slope_units: float = 32.0                        # error at which the torque saturates
