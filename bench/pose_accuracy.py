@@ -88,7 +88,7 @@ def accuracy_phase(sim_seconds, workdir):
     node.create_subscription(Clock, '/clock', lambda m: clock.append(
         (time.monotonic(), m.clock.sec + m.clock.nanosec * 1e-9)), reliable)
     try:
-        spin_for(node, 120, until=lambda: bool(estimates))          # the graph is up and tracking
+        spin_for(node, 120, until=lambda: bool(estimates) and bool(clock))   # the graph is up and tracking
         start_wall, start_sim = clock[-1]
         spin_for(node, 30 * sim_seconds, until=lambda: clock[-1][1] - start_sim >= sim_seconds)
         end_wall, end_sim = clock[-1]

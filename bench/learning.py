@@ -1,0 +1,94 @@
+"""Benchmark: simulated minutes of practice until each algorithm reaches a return threshold on RealAnt.
+
+Runs the real training graph (realant_sim in lockstep with rendering, aruco_pose, reward_monitor,
+learner; the episode logger is left out to spare the disk) once per (task, algorithm, seed), reads the
+learner's episodes.jsonl, and reports the practice time (control steps / 20 Hz) until the mean return
+of the last 3 episodes first reaches the task's threshold. REDQ, TD3 and SAC run in the same call of
+the script, so their figures compare on the same machine. Prints one JSON line.
+
+    tools/with_env python bench/learning.py --tasks stand turn walk --algos redq td3 sac --seeds 0 1 2 \\
+        --episodes 60
+
+A full run (3 tasks × 3 algorithms × 3 seeds × 60 episodes) takes many hours on 2 CPU cores (REDQ makes
+4,000 updates per episode); see docs/BENCHMARKS.md for what was run.
+"""
+import argparse
+import json
+import os
+import platform
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+ROOT = Path(__file__).resolve().parents[1]
+GRAPH = ROOT / 'src/realant_bringup/config/realant_sim_train.yaml'
+# Return thresholds per 200-step episode (see docs/BENCHMARKS.md for what they mean physically).
+THRESHOLDS = {'stand': -0.002, 'turn': -150.0, 'walk': 2.0}
+WINDOW = 3
+
+
+def minutes_to_threshold(episodes, threshold, control_rate_hz=20.0):
+    steps = np.cumsum([e['steps'] for e in episodes])
+    returns = np.array([e['return'] for e in episodes])
+    for i in range(WINDOW - 1, len(episodes)):
+        if returns[i - WINDOW + 1:i + 1].mean() >= threshold:
+            return float(steps[i] / control_rate_hz / 60.0)
+    return None
+
+
+def run_one(task, algo, seed, episodes, out_dir, extra_params):
+    run_dir = out_dir / f'{task}-{algo}-s{seed}'
+    graph = out_dir / 'graph_without_logger.yaml'
+    graph.write_text(GRAPH.read_text().replace(', "graph_common/episode_logger"]', ']').replace(
+        'console: ["learner"]', 'console: []'))
+    params = [f'reward_monitor:task:={task}', f'reward_monitor:algorithm:={algo}', f'learner:algorithm:={algo}',
+              f'learner:episodes:={episodes}', f'learner:seed:={seed}', f'reward_monitor:seed:={seed}',
+              f'learner:run_dir:={run_dir}', *extra_params]
+    command = ['ros2run', 'graph_common', 'bringup', str(graph), '--log-dir', str(run_dir / 'logs')]
+    for p in params:
+        command += ['--param', p]
+    started = time.monotonic()
+    result = subprocess.run(command, capture_output=True, text=True)
+    wall = time.monotonic() - started
+    records = [json.loads(line) for line in (run_dir / 'episodes.jsonl').read_text().splitlines()] \
+        if (run_dir / 'episodes.jsonl').exists() else []
+    return {'task': task, 'algorithm': algo, 'seed': seed, 'exit_code': result.returncode,
+            'episodes': len(records), 'wall_minutes': round(wall / 60, 2),
+            'practice_minutes': round(sum(r['steps'] for r in records) / 20.0 / 60.0, 2),
+            'minutes_to_threshold': minutes_to_threshold(records, THRESHOLDS[task]),
+            'threshold': THRESHOLDS[task], 'returns': [round(r['return'], 4) for r in records]}
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--tasks', nargs='+', default=['stand', 'turn', 'walk'])
+    parser.add_argument('--algos', nargs='+', default=['redq', 'td3', 'sac'])
+    parser.add_argument('--seeds', nargs='+', type=int, default=[0, 1, 2])
+    parser.add_argument('--episodes', type=int, default=60)
+    parser.add_argument('--out', type=Path, default=ROOT / 'bench/out/learning')
+    parser.add_argument('--param', action='append', default=[], help='extra bringup --param for every run')
+    args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    os.environ.setdefault('ROS_DOMAIN_ID', '94')
+    runs = []
+    configs = [(t, a, s) for t in args.tasks for s in args.seeds for a in args.algos]
+    for task, algo, seed in tqdm(configs, desc='runs', unit='run'):
+        runs.append(run_one(task, algo, seed, args.episodes, args.out, args.param))
+    summary = {}
+    for task in args.tasks:
+        for algo in args.algos:
+            reached = [r['minutes_to_threshold'] for r in runs if r['task'] == task and r['algorithm'] == algo]
+            summary[f'{task}/{algo}'] = {
+                'seeds_reaching_threshold': sum(m is not None for m in reached), 'seeds': len(reached),
+                'median_minutes_to_threshold': float(np.median([m for m in reached if m is not None]))
+                if any(m is not None for m in reached) else None}
+    print(json.dumps({'bench': 'learning', 'date': time.strftime('%Y-%m-%d'), 'machine': platform.node(),
+                      'cpus': os.cpu_count(), 'episodes_per_run': args.episodes, 'window': WINDOW,
+                      'summary': summary, 'runs': runs}))
+
+
+if __name__ == '__main__':
+    main()

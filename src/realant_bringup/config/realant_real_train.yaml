@@ -1,0 +1,48 @@
+# Training on the REAL RealAnt: the same learner, monitor and logger as in the simulator,
+# with the USB camera and the servo driver instead of realant_sim.
+#   tools/with_env ros2run graph_common bringup src/realant_bringup/config/realant_real_train.yaml
+# Before the first run: print the boards (make_boards), calibrate the camera (calibrate_camera ->
+# camera_info YAML below), measure the servo calibration (config/servo_calibration.yaml).
+# Not run on hardware by this project yet: the drivers are tested against byte-exact fakes only.
+bringup:
+  ros__parameters:
+    namespace: /realant
+    nodes: ["graph_common/camera", "realant_bringup/aruco_pose", "realant_bringup/servo_driver",
+            "realant_bringup/reward_monitor", "rl_agents/learner", "graph_common/episode_logger"]
+    exit_when: learner
+    console: ["learner"]
+
+/**/camera:
+  ros__parameters:
+    device: /dev/video0
+    width: 1280
+    height: 720
+    fps: 60
+    fourcc: MJPG
+    camera_info_url: camera_calibration.yaml   # written by calibrate_camera
+
+/**/servo_driver:
+  ros__parameters:
+    backend: firmware          # firmware (RealAnt USB-serial ASCII) | dynamixel (Protocol 1.0, U2D2)
+    port: /dev/ttyACM0
+
+/**/reward_monitor:
+  ros__parameters:
+    task: stand
+    max_steps: 200
+    reset_duration_s: 2.0
+    algorithm: redq
+
+/**/learner:
+  ros__parameters:
+    algorithm: redq
+    observation_spec: realant_bringup.observation_spec:RealAntObservationSpec
+    episodes: 60
+    warmup_episodes: 2
+    run_dir: runs/real
+    hyperparameters: "{utd_ratio: 20}"
+
+/**/episode_logger:
+  ros__parameters:
+    output_dir: runs
+    run_id: real
