@@ -17,7 +17,6 @@ from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import Float64MultiArray
 
 from conftest import spin_until
-from graph_common import transforms as tf
 from graph_common.image_conversion import numpy_to_image
 from realant_bringup import robot_spec
 from sim_bridge.realant_world import RealAntWorld

@@ -37,10 +37,8 @@ import threading
 import time
 
 import cv2
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, Image
@@ -48,6 +46,7 @@ from sensor_msgs.msg import CameraInfo, Image
 from graph_common.camera_info_yaml import load_camera_info
 from graph_common.image_conversion import numpy_to_image
 from graph_common.parameters import described
+from graph_common.spinning import run_node
 
 # encoding parameter -> conversion from OpenCV's BGR frames (None: as is)
 ENCODING_CONVERSIONS = {'bgr8': None, 'rgb8': cv2.COLOR_BGR2RGB, 'mono8': cv2.COLOR_BGR2GRAY}
@@ -389,22 +388,7 @@ class CameraNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    exit_code = 0
-    try:
-        node = CameraNode()
-        rclpy.spin(node)
-    except CameraError as error:
-        rclpy.logging.get_logger('camera').error(str(error))
-        exit_code = 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return exit_code
+    return run_node(CameraNode, args, config_errors=(CameraError,))
 
 
 if __name__ == '__main__':

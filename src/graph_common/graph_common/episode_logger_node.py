@@ -45,7 +45,6 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import ParameterUninitializedException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -53,6 +52,7 @@ from rclpy.serialization import deserialize_message
 
 from graph_common.mcap_episode_writer import EpisodeEvent, EpisodeRecorder, TopicRecord, offered_qos_profiles_yaml
 from graph_common.msg_definitions import full_definition
+from graph_common.spinning import run_node
 
 EPISODE_STATUS_NAME = 'episode'
 EPISODE_STATUS_TYPE = 'diagnostic_msgs/msg/DiagnosticArray'
@@ -395,22 +395,7 @@ class EpisodeLoggerNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    exit_code = 0
-    try:
-        node = EpisodeLoggerNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except LoggerConfigError as error:
-        rclpy.logging.get_logger('episode_logger').error(str(error))
-        exit_code = 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return exit_code
+    return run_node(EpisodeLoggerNode, args, config_errors=(LoggerConfigError,))
 
 
 if __name__ == '__main__':

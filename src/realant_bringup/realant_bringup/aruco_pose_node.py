@@ -13,7 +13,6 @@ import time
 
 import cv2
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.node import Node
@@ -23,6 +22,7 @@ from sensor_msgs.msg import CameraInfo, Image
 from graph_common import transforms as tf
 from graph_common.image_conversion import image_to_numpy
 from graph_common.parameters import described
+from graph_common.spinning import run_node
 from graph_common.throttled_log import ThrottledLog
 from realant_bringup.boards import BOARDS
 from realant_bringup.pose_estimation import EstimatorSettings, TorsoPoseEstimator
@@ -179,15 +179,7 @@ class ArucoPose(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = ArucoPose()
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    return run_node(ArucoPose, args)
 
 
 if __name__ == '__main__':

@@ -16,7 +16,6 @@ Pipeline, one camera frame at a time:
    frame cannot throw off.
 """
 import collections
-import math
 from dataclasses import dataclass, field
 from typing import Optional
 

@@ -25,7 +25,6 @@ stale data.
 import math
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.node import Node
@@ -35,6 +34,7 @@ from std_srvs.srv import Trigger
 
 from graph_common.episode_status import EpisodeStep
 from graph_common.parameters import described
+from graph_common.spinning import run_node
 from graph_common.stamped_buffer import StampedBuffer, stamp_to_ns
 from realant_bringup import robot_spec, tasks
 from realant_bringup.scripted_gait_node import joint_command_message
@@ -175,15 +175,7 @@ class RewardMonitor(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = RewardMonitor()
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    return run_node(RewardMonitor, args)
 
 
 if __name__ == '__main__':

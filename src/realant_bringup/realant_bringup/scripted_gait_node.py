@@ -9,12 +9,12 @@ backward (stance) half of the sweep and lifts it during the forward half.
 import math
 
 import numpy as np
-import rclpy
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from graph_common.parameters import described
+from graph_common.spinning import run_node
 from realant_bringup import robot_spec
 
 # Hip rotation that moves each foot backwards: legs on the left (+y) turn one way, on the right the other.
@@ -69,15 +69,7 @@ class ScriptedGait(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = ScriptedGait()
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    return run_node(ScriptedGait, args)
 
 
 if __name__ == '__main__':

@@ -58,11 +58,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import rclpy
 import yaml
 from ament_index_python.packages import get_package_share_directory
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -75,6 +73,7 @@ from realant_bringup.servo_backend import (LOAD_UNIT_FRACTION, SPEED_UNIT_RPM, B
 from realant_bringup.servo_dynamixel_backend import DynamixelBackend
 from realant_bringup.servo_firmware_backend import FirmwareBackend
 from realant_bringup.ax12 import CENTER_UNITS, STALL_TORQUE_NM, UNITS_PER_RAD
+from graph_common.spinning import run_node
 
 BACKENDS = {'firmware': FirmwareBackend, 'dynamixel': DynamixelBackend}
 RECONNECT_BACKOFF_S = (0.5, 1.0, 2.0, 4.0)
@@ -682,22 +681,7 @@ class ServoDriver(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    exit_code = 0
-    try:
-        node = ServoDriver()
-        rclpy.spin(node)
-    except ConfigError as error:
-        rclpy.logging.get_logger('servo_driver').error(str(error))
-        exit_code = 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    raise SystemExit(exit_code)
+    raise SystemExit(run_node(ServoDriver, args, config_errors=(ConfigError,)))
 
 
 if __name__ == '__main__':

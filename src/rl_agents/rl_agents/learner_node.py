@@ -38,6 +38,7 @@ from tqdm import tqdm
 
 from graph_common import episode_status
 from graph_common.parameters import described
+from graph_common.spinning import run_node
 from graph_common.stamped_buffer import stamp_to_ns
 from graph_common.throttled_log import ThrottledLog
 from rl_agents import make_agent
@@ -244,18 +245,13 @@ class Learner(Node):
             'returns': returns, 'updates': self.agent.num_updates}, indent=2))
 
 
+def spin_until_done(node):
+    while rclpy.ok() and not node.done:
+        rclpy.spin_once(node, timeout_sec=0.1)
+
+
 def main(args=None):
-    rclpy.init(args=args)
-    node = Learner()
-    try:
-        while rclpy.ok() and not node.done:
-            rclpy.spin_once(node, timeout_sec=0.1)
-    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
-        pass
-    finally:
-        node.tensorboard.close()
-        node.destroy_node()
-        rclpy.try_shutdown()
+    return run_node(Learner, args, spin=spin_until_done, on_exit=lambda node: node.tensorboard.close())
 
 
 if __name__ == '__main__':

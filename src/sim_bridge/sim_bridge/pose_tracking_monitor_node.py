@@ -9,7 +9,6 @@ import collections
 import math
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
@@ -17,6 +16,7 @@ from tqdm import tqdm
 
 from graph_common import transforms as tf
 from graph_common.parameters import described
+from graph_common.spinning import run_node
 
 
 def stamp_key(header) -> int:
@@ -95,18 +95,13 @@ class PoseTrackingMonitor(Node):
                 f'{np.median(yaws):.2f}°, p95 {np.percentile(yaws, 95):.2f}°')
 
 
+def print_summary(node):
+    node.progress.close()
+    print(node.summary(), flush=True)
+
+
 def main(args=None):
-    rclpy.init(args=args)
-    node = PoseTrackingMonitor()
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
-        pass
-    finally:
-        node.progress.close()
-        print(node.summary(), flush=True)
-        node.destroy_node()
-        rclpy.try_shutdown()
+    return run_node(PoseTrackingMonitor, args, on_exit=print_summary)
 
 
 if __name__ == '__main__':

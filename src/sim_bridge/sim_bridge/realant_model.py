@@ -21,7 +21,6 @@ scene's triangles (see DESIGN.md), and the camera only needs the board.
 import math
 from dataclasses import dataclass
 
-import numpy as np
 import pybullet as p
 
 from realant_bringup import robot_spec

@@ -37,7 +37,7 @@ from std_srvs.srv import Trigger
 
 from graph_common.image_conversion import numpy_to_image
 from graph_common.parameters import described as _doc
-from graph_common.spinning import BackgroundSpinner
+from graph_common.spinning import BackgroundSpinner, run_node
 from graph_common.throttled_log import ThrottledLog
 from realant_bringup import robot_spec
 from sim_bridge.ax12_servo import AX12Parameters
@@ -229,18 +229,16 @@ class RealAntSim(Node):
         super().destroy_node()
 
 
-def main(args=None):
-    rclpy.init(args=args)
-    node = RealAntSim()
+def run_with_background_callbacks(node):
     spinner = BackgroundSpinner(node)
     try:
         node.run()
-    except KeyboardInterrupt:
-        pass
     finally:
         spinner.stop()
-        node.destroy_node()
-        rclpy.try_shutdown()
+
+
+def main(args=None):
+    return run_node(RealAntSim, args, spin=run_with_background_callbacks)
 
 
 if __name__ == '__main__':
