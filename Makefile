@@ -11,7 +11,7 @@ WITH_ENV := tools/with_env
 # Overrides for the main job (documented in README.md)
 TASK ?= stand
 ALGO ?= redq
-EPISODES ?= 30
+EPISODES ?= 20
 SEED ?= 0
 RUN_ID ?= $(shell date -u +%Y%m%dT%H%M%SZ)-$(TASK)-$(ALGO)-s$(SEED)
 GRAPH ?= src/realant_bringup/config/realant_sim_train.yaml

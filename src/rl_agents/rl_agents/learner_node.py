@@ -142,6 +142,10 @@ class Learner(Node):
                 self.log.warn(f'step {step.step}: observation incomplete after 0.25 s; the last command stands')
             return
         self.pending = None
+        if not np.all(np.isfinite(observation)):
+            self.skipped_steps += 1
+            self.log.error(f'step {step.step}: observation has non-finite values; not acted on, not stored')
+            return
         self._step(observation, step)
 
     def _step(self, observation, step):
