@@ -50,11 +50,12 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 
+from graph_common import episode_status
 from graph_common.mcap_episode_writer import EpisodeEvent, EpisodeRecorder, TopicRecord, offered_qos_profiles_yaml
 from graph_common.msg_definitions import full_definition
 from graph_common.spinning import run_node
 
-EPISODE_STATUS_NAME = 'episode'
+EPISODE_STATUS_NAME = episode_status.STATUS_NAME
 EPISODE_STATUS_TYPE = 'diagnostic_msgs/msg/DiagnosticArray'
 # Errors about one topic or one malformed status are logged at most this often.
 ERROR_THROTTLE_S = 5.0
@@ -90,28 +91,17 @@ def is_hidden(topic: str) -> bool:
 
 
 def parse_episode_status(array: DiagnosticArray):
-    """The EpisodeEvent in an episode status message, or None if it has no 'episode' status.
+    """The EpisodeEvent in an episode status message (format: graph_common.episode_status), or None.
 
-    Raises ValueError naming the field when the status is there but malformed.
+    None when the message has no 'episode' status; ValueError naming the field when it is malformed.
     """
-    for status in array.status:
-        if status.name == EPISODE_STATUS_NAME or status.name.endswith(': ' + EPISODE_STATUS_NAME):
-            values = {kv.key: kv.value for kv in status.values}
-            flags = {}
-            for key in ('terminated', 'truncated'):
-                text = values.get(key, 'false').strip().lower()
-                if text not in ('true', 'false'):
-                    raise ValueError(f"episode status KeyValue '{key}' is '{values.get(key)}', expected 'true' or 'false'")
-                flags[key] = text == 'true'
-            episode = None
-            if 'episode' in values:
-                try:
-                    episode = int(values['episode'])
-                except ValueError:
-                    raise ValueError(f"episode status KeyValue 'episode' is '{values['episode']}', not an integer") from None
-            return EpisodeEvent(episode=episode, phase=status.message, terminated=flags['terminated'],
-                                truncated=flags['truncated'], values=values)
-    return None
+    if not any(s.name == EPISODE_STATUS_NAME or s.name.endswith(': ' + EPISODE_STATUS_NAME) for s in array.status):
+        return None
+    step = episode_status.parse(array)
+    values = {'step': str(step.step), 'reward': repr(step.reward), 'return': repr(step.episode_return),
+              'reason': step.reason, **step.labels}
+    return EpisodeEvent(episode=step.episode, phase=step.phase, terminated=step.terminated,
+                        truncated=step.truncated, values=values)
 
 
 class EpisodeLoggerNode(Node):

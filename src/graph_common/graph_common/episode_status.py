@@ -58,15 +58,24 @@ def parse(message: DiagnosticArray) -> EpisodeStep:
     for status in message.status:
         if status.name == STATUS_NAME or status.name.endswith(': ' + STATUS_NAME):
             values = {kv.key: kv.value for kv in status.values}
-            try:
-                flags = {key: {'true': True, 'false': False}[values[key]] for key in ('terminated', 'truncated')}
-                step = EpisodeStep(episode=int(values['episode']), step=int(values['step']),
-                                   reward=float(values['reward']), episode_return=float(values['return']),
-                                   reason=values.get('reason', ''), **flags)
-            except KeyError as missing:
-                raise ValueError(f'episode_status lacks or misspells the KeyValue {missing}') from None
-            except ValueError as error:
-                raise ValueError(f'episode_status has a malformed value: {error}') from None
-            step.labels = {k: values[k] for k in ('task', 'algorithm', 'seed') if k in values}
-            return step
+            return EpisodeStep(episode=_field(values, 'episode', int), step=_field(values, 'step', int),
+                               reward=_field(values, 'reward', float),
+                               episode_return=_field(values, 'return', float),
+                               terminated=_field(values, 'terminated', _flag),
+                               truncated=_field(values, 'truncated', _flag), reason=values.get('reason', ''),
+                               labels={k: values[k] for k in ('task', 'algorithm', 'seed') if k in values})
     raise ValueError(f"episode_status has no DiagnosticStatus named '{STATUS_NAME}'")
+
+
+def _flag(text: str) -> bool:
+    return {'true': True, 'false': False}[text.strip().lower()]
+
+
+def _field(values: dict, key: str, convert):
+    if key not in values:
+        raise ValueError(f"episode status lacks the KeyValue '{key}'")
+    try:
+        return convert(values[key])
+    except (KeyError, ValueError):
+        expected = "'true' or 'false'" if convert is _flag else f'a {convert.__name__}'
+        raise ValueError(f"episode status KeyValue '{key}' is '{values[key]}', expected {expected}") from None

@@ -113,6 +113,7 @@ class Learner(Node):
         self.previous = None            # (observation, action) of the last step
         self.episode_steps = 0
         self.skipped_steps = 0
+        self.labels = {}                # task, algorithm, seed as the monitor reports them
         self.done = False
         self.progress = tqdm(total=self.episodes, initial=min(self.counters['episode'], self.episodes),
                              desc=f'{self.algorithm} episodes', unit='ep', dynamic_ncols=True)
@@ -127,6 +128,7 @@ class Learner(Node):
             return
         if self.done or step.episode != self.counters['episode']:
             return   # not the episode this learner asked for (e.g. a resumed run's monitor is behind)
+        self.labels = step.labels
         self.pending = (stamp_to_ns(message.header.stamp), step, time.monotonic() + 0.25)
         self._retry_pending()
 
@@ -227,7 +229,9 @@ class Learner(Node):
     def _finish(self):
         self.done = True
         self.progress.close()
-        curve = plot_learning_curve(self.run_dir, f'{self.algorithm} on {self.get_namespace()}', self.control_rate)
+        task = self.labels.get('task', '')
+        title = f'{self.algorithm} on {self.get_namespace()}' + (f', task {task}' if task else '')
+        curve = plot_learning_curve(self.run_dir, title, self.control_rate)
         episodes = read_episodes(self.run_dir)
         returns = [e['return'] for e in episodes]
         minutes = sum(e['steps'] for e in episodes) / self.control_rate / 60.0
