@@ -15,16 +15,22 @@ class ThrottledLog:
         self._last = {}      # message -> (time logged, repeats since)
 
     def error(self, message: str):
-        self._log(self.logger.error, message)
+        text = self._due(message)
+        if text:
+            self.logger.error(text)
 
     def warn(self, message: str):
-        self._log(self.logger.warning, message)
+        # A separate call site per severity: rclpy refuses one call site logging at two severities.
+        text = self._due(message)
+        if text:
+            self.logger.warning(text)
 
-    def _log(self, log, message):
+    def _due(self, message):
+        """The text to log now (with the count of repeats held back), or None while throttled."""
         now = time.monotonic()
         logged_at, repeats = self._last.get(message, (None, 0))
         if logged_at is None or now - logged_at >= self.period_s:
-            log(message if not repeats else f'{message} (and {repeats} more times)')
             self._last[message] = (now, 0)
-        else:
-            self._last[message] = (logged_at, repeats + 1)
+            return message if not repeats else f'{message} (and {repeats} more times)'
+        self._last[message] = (logged_at, repeats + 1)
+        return None

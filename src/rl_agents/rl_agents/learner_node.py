@@ -140,6 +140,9 @@ class Learner(Node):
         if observation is None:
             if time.monotonic() > deadline:
                 self.pending = None
+                if step.done:
+                    self._end_without_observation(step)
+                    return
                 self.skipped_steps += 1
                 self.log.warn(f'step {step.step}: observation incomplete after 0.25 s; the last command stands')
             return
@@ -165,6 +168,21 @@ class Learner(Node):
             action = self.agent.act(observation)
         self.command_pub.publish(self.spec.command(action))
         self.previous = (observation, action)
+
+    def _end_without_observation(self, step):
+        """The episode ended where nothing was observed (tracking lost): close it all the same.
+
+        A terminated transition's next observation never enters its target (no bootstrapping), so
+        the last one is stored with the previous observation in that place. A truncation without an
+        observation cannot be stored honestly and is dropped.
+        """
+        if self.previous is not None and step.terminated:
+            previous_observation, previous_action = self.previous
+            self.buffer.add(previous_observation, previous_action, step.reward, previous_observation, True)
+            self.counters['env_steps'] += 1
+            self.episode_steps += 1
+        self.log.warn(f'episode {step.episode} ended ({step.reason}) without an observation at its last step')
+        self._end_episode(step)
 
     # --- between episodes ---
     def _end_episode(self, step):
