@@ -17,7 +17,7 @@ RUN_ID ?= $(shell date -u +%Y%m%dT%H%M%SZ)-$(TASK)-$(ALGO)-s$(SEED)
 GRAPH ?= src/realant_bringup/config/realant_sim_train.yaml
 DEMO_SECONDS ?= 60
 
-.PHONY: setup build run demo test bench clean
+.PHONY: setup build run demo test bench bench-learning clean
 
 setup: $(STAMP_BUILD)
 
@@ -48,8 +48,14 @@ demo: $(STAMP_BUILD)
 test: $(STAMP_BUILD)
 	$(WITH_ENV) python -m pytest tests
 
+# Benchmarks (one JSON line each; figures go in docs/BENCHMARKS.md). bench-learning takes hours on a CPU.
 bench: $(STAMP_BUILD)
 	$(WITH_ENV) python bench/pose_accuracy.py
+	$(WITH_ENV) python bench/learner_throughput.py
+	$(WITH_ENV) python bench/logger_throughput.py
+
+bench-learning: $(STAMP_BUILD)
+	$(WITH_ENV) python bench/learning.py
 
 clean:
 	rm -rf ws/build ws/install ws/log
