@@ -40,7 +40,7 @@ bringup:
     episodes: 60
     warmup_episodes: 2
     run_dir: runs/real
-    hyperparameters: "{utd_ratio: 20}"
+    hyperparameters: "{}"      # YAML mapping of settings for the chosen algorithm; defaults: REDQ UTD 20, TD3/SAC UTD 1
 
 /**/episode_logger:
   ros__parameters:

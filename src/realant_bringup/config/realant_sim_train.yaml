@@ -49,7 +49,7 @@ bringup:
     warmup_episodes: 2
     seed: 0
     run_dir: runs/latest
-    hyperparameters: "{utd_ratio: 20}"
+    hyperparameters: "{}"      # YAML mapping of settings for the chosen algorithm; defaults: REDQ UTD 20, TD3/SAC UTD 1
 
 /**/episode_logger:
   ros__parameters:
