@@ -13,7 +13,8 @@ TASK ?= stand
 ALGO ?= redq
 EPISODES ?= 20
 SEED ?= 0
-RUN_ID ?= $(shell date -u +%Y%m%dT%H%M%SZ)-$(TASK)-$(ALGO)-s$(SEED)
+STARTED := $(shell date -u +%Y%m%dT%H%M%SZ)
+RUN_ID ?= $(STARTED)-$(TASK)-$(ALGO)-s$(SEED)
 GRAPH ?= src/realant_bringup/config/realant_sim_train.yaml
 DEMO_SECONDS ?= 60
 
@@ -35,7 +36,7 @@ $(STAMP_BUILD): $(STAMP_VENV) $(PKG_SOURCES)
 build: $(STAMP_BUILD)
 
 run: $(STAMP_BUILD)
-	$(WITH_ENV) ros2run graph_common bringup $(GRAPH) --log-dir runs/$(RUN_ID)/logs \
+	$(WITH_ENV) ros2run graph_common bringup $(GRAPH) --log-dir runs/$(RUN_ID)/logs/$(STARTED) \
 	  --param reward_monitor:task:=$(TASK) --param reward_monitor:algorithm:=$(ALGO) \
 	  --param reward_monitor:seed:=$(SEED) --param learner:algorithm:=$(ALGO) \
 	  --param learner:episodes:=$(EPISODES) --param learner:seed:=$(SEED) \

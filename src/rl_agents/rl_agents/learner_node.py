@@ -80,8 +80,8 @@ class Learner(Node):
         self.run_dir = Path(get('run_dir'))
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.log = ThrottledLog(self.get_logger())
-        seed_everything(get('seed'))
-        self.rng = np.random.default_rng(get('seed'))
+        self.seed = get('seed')
+        seed_everything(self.seed)
 
         self.spec = load_class(get('observation_spec'))(frames=get('observation_frames'))
         self.spec.attach(self)
@@ -242,6 +242,9 @@ class Learner(Node):
             self._finish()
             return
         self.current_episode = self.counters['episode']
+        # Warm-up actions: a generator per (seed, episode), so a resumed run does not replay the
+        # random actions of its first episodes.
+        self.rng = np.random.default_rng([self.seed, self.current_episode])
         self.next_episode_pub.publish(Int64(data=self.counters['episode']))
 
     def _finish(self):
