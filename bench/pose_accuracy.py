@@ -38,6 +38,7 @@ from sensor_msgs.msg import CameraInfo, Image
 
 from graph_common import transforms as tf
 from graph_common.image_conversion import numpy_to_image
+from graph_common.stamped_buffer import stamp_to_ns
 from realant_bringup.boards import FLOOR_BOARD, TORSO_BOARD
 from realant_bringup.pose_estimation import EstimatorSettings, TorsoPoseEstimator
 from realant_bringup.scripted_gait_node import trot
@@ -63,10 +64,6 @@ bringup:
 """
 
 
-def stamp_ns(header):
-    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
-
-
 def spin_for(node, seconds, until=lambda: False):
     deadline = time.monotonic() + seconds
     while time.monotonic() < deadline and not until():
@@ -82,9 +79,9 @@ def accuracy_phase(sim_seconds, workdir):
     truth, estimates, clock = {}, {}, []
     reliable = QoSProfile(depth=200)
     node.create_subscription(PoseStamped, '/sim/realant/ground_truth_pose',
-                             lambda m: truth.__setitem__(stamp_ns(m.header), m.pose), reliable)
+                             lambda m: truth.__setitem__(stamp_to_ns(m.header.stamp), m.pose), reliable)
     node.create_subscription(PoseStamped, '/realant/pose',
-                             lambda m: estimates.__setitem__(stamp_ns(m.header), m.pose), reliable)
+                             lambda m: estimates.__setitem__(stamp_to_ns(m.header.stamp), m.pose), reliable)
     node.create_subscription(Clock, '/clock', lambda m: clock.append(
         (time.monotonic(), m.clock.sec + m.clock.nanosec * 1e-9)), reliable)
     try:

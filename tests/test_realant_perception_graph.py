@@ -18,6 +18,7 @@ from std_msgs.msg import Float64MultiArray
 
 from conftest import spin_until
 from graph_common.image_conversion import numpy_to_image
+from graph_common.stamped_buffer import stamp_to_ns
 from realant_bringup import robot_spec
 from sim_bridge.realant_world import RealAntWorld
 
@@ -50,10 +51,6 @@ def wait_for_log(proc, pattern, timeout=10.0):
     return False
 
 
-def stamp_ns(header):
-    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
-
-
 def test_bringup_graph_tracks_the_walking_robot_and_stops_cleanly(rclpy_context, tmp_path):
     graph = tmp_path / 'graph.yaml'
     graph.write_text(GRAPH)
@@ -65,9 +62,9 @@ def test_bringup_graph_tracks_the_walking_robot_and_stops_cleanly(rclpy_context,
     truth, estimates = {}, {}
     reliable = QoSProfile(depth=100)
     node.create_subscription(PoseStamped, '/sim/realant/ground_truth_pose',
-                             lambda m: truth.__setitem__(stamp_ns(m.header), m.pose), reliable)
+                             lambda m: truth.__setitem__(stamp_to_ns(m.header.stamp), m.pose), reliable)
     node.create_subscription(PoseStamped, '/realant/pose',
-                             lambda m: estimates.__setitem__(stamp_ns(m.header), m.pose), reliable)
+                             lambda m: estimates.__setitem__(stamp_to_ns(m.header.stamp), m.pose), reliable)
     try:
         # Ground truth published before this probe's subscription matched is lost: count matched pairs.
         assert spin_until(executor, lambda: len(estimates.keys() & truth.keys()) >= 60, timeout=90), \

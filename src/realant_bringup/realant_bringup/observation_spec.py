@@ -25,7 +25,7 @@ from std_msgs.msg import Float64MultiArray
 from graph_common import transforms as tf
 from graph_common.stamped_buffer import StampedBuffer
 from realant_bringup import robot_spec
-from realant_bringup.scripted_gait_node import joint_command_message
+from realant_bringup.joint_commands import joint_command_message
 
 FRAME_SIZE = 29
 

@@ -37,7 +37,7 @@ from graph_common.parameters import described
 from graph_common.spinning import run_node
 from graph_common.stamped_buffer import StampedBuffer, stamp_to_ns
 from realant_bringup import robot_spec, tasks
-from realant_bringup.scripted_gait_node import joint_command_message
+from realant_bringup.joint_commands import joint_command_message
 
 
 class RewardMonitor(Node):

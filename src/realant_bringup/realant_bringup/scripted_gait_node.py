@@ -11,11 +11,12 @@ import math
 import numpy as np
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from std_msgs.msg import Float64MultiArray
 
 from graph_common.parameters import described
 from graph_common.spinning import run_node
 from realant_bringup import robot_spec
+from realant_bringup.joint_commands import joint_command_message
 
 # Hip rotation that moves each foot backwards: legs on the left (+y) turn one way, on the right the other.
 _HIP_SIGN = np.sign(np.sin(robot_spec.LEG_AZIMUTH_RAD))
@@ -35,12 +36,6 @@ def trot(t: float, frequency_hz: float, hip_amplitude: float, ankle_amplitude: f
     targets = np.empty(robot_spec.NUM_JOINTS)
     targets[0::2], targets[1::2] = hips, ankles
     return np.clip(targets, robot_spec.JOINT_LOWER, robot_spec.JOINT_UPPER)
-
-
-def joint_command_message(targets) -> Float64MultiArray:
-    msg = Float64MultiArray(data=[float(v) for v in targets])
-    msg.layout.dim = [MultiArrayDimension(label='joints', size=len(msg.data), stride=len(msg.data))]
-    return msg
 
 
 class ScriptedGait(Node):

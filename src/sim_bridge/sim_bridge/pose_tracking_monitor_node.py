@@ -16,11 +16,8 @@ from tqdm import tqdm
 
 from graph_common import transforms as tf
 from graph_common.parameters import described
+from graph_common.stamped_buffer import stamp_to_ns
 from graph_common.spinning import run_node
-
-
-def stamp_key(header) -> int:
-    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
 
 
 def yaw_of(pose) -> float:
@@ -53,12 +50,12 @@ class PoseTrackingMonitor(Node):
         self.create_timer(self.get_parameter('report_period_s').value, self._refresh)
 
     def _on_truth(self, msg: PoseStamped):
-        self.truth[stamp_key(msg.header)] = msg.pose
+        self.truth[stamp_to_ns(msg.header.stamp)] = msg.pose
         while len(self.truth) > 400:               # estimates never come for frames without a pose
             self.truth.popitem(last=False)
 
     def _on_estimate(self, msg: PoseStamped):
-        key = stamp_key(msg.header)
+        key = stamp_to_ns(msg.header.stamp)
         truth = self.truth.get(key)
         if truth is None:
             return

@@ -87,6 +87,7 @@ class RealAntWorld:
         p.setJointMotorControlArray(self.robot, self.joints, p.VELOCITY_CONTROL, forces=[0.0] * len(self.joints),
                                     physicsClientId=self.client)
         self.servos = AX12ServoBank(robot_spec.NEUTRAL_POSE, servo)
+        self._last_torque = np.zeros(robot_spec.NUM_JOINTS)   # reported as joint effort
         self.reset()
 
         eye = np.asarray(camera.position, dtype=np.float64)
@@ -136,8 +137,6 @@ class RealAntWorld:
                                         forces=self._last_torque.tolist(), physicsClientId=self.client)
             p.stepSimulation(physicsClientId=self.client)
         self.sim_time += steps / self.settings.physics_rate_hz
-
-    _last_torque = np.zeros(robot_spec.NUM_JOINTS)
 
     def torso_pose(self):
         """Ground truth: (position xyz, quaternion xyzw, linear velocity, angular velocity) in the arena frame."""
