@@ -11,11 +11,11 @@ called one after the other in a Python loop.
 
 All do the same work per update, at RealAnt's sizes (observation 29x4 =
 116, action 8, two hidden layers of 256, batch 256, N=10, M=2):
-  sample a batch from the same replay buffer; a' ~ pi(s'); the target from
-  the min of M=2 random target critics; ten critic regressions and optimizer
-  steps; Polyak averaging of all ten targets; and, once every 20 critic
-  updates (REDQ's policy delay), an actor and temperature step through the
-  mean of the ten critics.
+  sample a batch from the same replay buffer; a' = mu'(s') + clipped noise;
+  the target from the min of M=2 random target critics; ten critic
+  regressions and optimizer steps; Polyak averaging of all ten targets; and,
+  once every 20 critic updates (REDQ's policy delay), an actor step through
+  the mean of the ten critics and Polyak averaging of the actor's target.
 The batched side is the real `rl_agents.redq.REDQ.update`. Two loops:
 `loop` uses the same fused Adam as rl_agents, so `ratio` measures the
 batching alone; `loop_default_adam` uses torch.optim.Adam's defaults, as a
@@ -48,7 +48,7 @@ from tqdm import tqdm
 from rl_agents.base import adam
 from rl_agents.checkpoint import seed_everything
 from rl_agents.device import pick_device
-from rl_agents.networks import EntropyTemperature, SquashedGaussianActor, mlp
+from rl_agents.networks import DeterministicActor, mlp
 from rl_agents.redq import REDQ, REDQConfig
 from rl_agents.replay_buffer import ReplayBuffer
 from rl_agents.targets import bellman_target, polyak_update
@@ -67,14 +67,12 @@ class LoopREDQ:
         adam_ = adam if fused_adam else (lambda params, lr: torch.optim.Adam(params, lr=lr))
         self.device = device
         self.num_updates = 0
-        self.target_entropy = -float(action_dim)
-        self.actor = SquashedGaussianActor(obs_dim, action_dim, c.hidden_sizes).to(device)
+        self.actor = DeterministicActor(obs_dim, action_dim, c.hidden_sizes).to(device)
+        self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self.critics = [mlp(obs_dim + action_dim, c.hidden_sizes, 1).to(device) for _ in range(c.num_critics)]
         self.critic_targets = [copy.deepcopy(q).requires_grad_(False) for q in self.critics]
-        self.temperature = EntropyTemperature(c.initial_alpha).to(device)
         self.actor_optimizer = adam_(self.actor.parameters(), lr=c.actor_lr)
         self.critic_optimizers = [adam_(q.parameters(), lr=c.critic_lr) for q in self.critics]
-        self.alpha_optimizer = adam_(self.temperature.parameters(), lr=c.alpha_lr)
 
     def update(self, buffer, num_updates):
         c = self.config
@@ -82,10 +80,11 @@ class LoopREDQ:
             b = buffer.sample(c.batch_size, self.device)
             with torch.no_grad():
                 subset = random.sample(range(c.num_critics), c.num_target_critics)
-                next_action, next_log_prob = self.actor(b.next_obs)
-                next_sa = torch.cat([b.next_obs, next_action], -1)
+                next_action = self.actor_target(b.next_obs)
+                noise = (c.policy_noise * torch.randn_like(next_action)).clamp(-c.noise_clip, c.noise_clip)
+                next_sa = torch.cat([b.next_obs, (next_action + noise).clamp(-1.0, 1.0)], -1)
                 next_q = torch.stack([self.critic_targets[i](next_sa).squeeze(-1) for i in subset]).min(0).values
-                y = bellman_target(b.rewards, b.terminated, next_q - self.temperature.alpha * next_log_prob, c.gamma)
+                y = bellman_target(b.rewards, b.terminated, next_q, c.gamma)
             sa = torch.cat([b.obs, b.actions], -1)
             for critic, optimizer in zip(self.critics, self.critic_optimizers):
                 loss = F.mse_loss(critic(sa).squeeze(-1), y)
@@ -93,22 +92,17 @@ class LoopREDQ:
                 loss.backward()
                 optimizer.step()
             if (self.num_updates + 1) % c.policy_delay == 0:
-                alpha = self.temperature.alpha.detach()
-                action, log_prob = self.actor(b.obs)
-                new_sa = torch.cat([b.obs, action], -1)
+                new_sa = torch.cat([b.obs, self.actor(b.obs)], -1)
                 for critic in self.critics:
                     critic.requires_grad_(False)
                 q_mean = torch.stack([critic(new_sa).squeeze(-1) for critic in self.critics]).mean(0)
                 for critic in self.critics:
                     critic.requires_grad_(True)
-                actor_loss = (alpha * log_prob - q_mean).mean()
+                actor_loss = -q_mean.mean()
                 self.actor_optimizer.zero_grad(set_to_none=True)
                 actor_loss.backward()
                 self.actor_optimizer.step()
-                alpha_loss = -(self.temperature.log_alpha * (log_prob.detach() + self.target_entropy)).mean()
-                self.alpha_optimizer.zero_grad(set_to_none=True)
-                alpha_loss.backward()
-                self.alpha_optimizer.step()
+                polyak_update(self.actor, self.actor_target, c.tau)
             for critic, target in zip(self.critics, self.critic_targets):
                 polyak_update(critic, target, c.tau)
             self.num_updates += 1

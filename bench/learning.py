@@ -10,12 +10,17 @@ the script, so their figures compare on the same machine. Prints one JSON line.
         --episodes 60
 
 A full run (3 tasks × 3 algorithms × 3 seeds × 60 episodes) takes many hours on 2 CPU cores (REDQ makes
-4,000 updates per episode); see docs/BENCHMARKS.md for what was run.
+4,000 updates per episode); see docs/BENCHMARKS.md for what was run. So the grid is resumable, run by
+run: each (task, algorithm, seed) run keeps its directory under --out, a finished run's result.json is
+reused by the next call, and an interrupted run resumes from its learner checkpoint. A run stops as
+soon as it reaches its threshold (--run-to-the-end to keep going), since the figure is the time to it.
+Runs go seed by seed, REDQ first, so an interrupted grid has the most comparable figures.
 """
 import argparse
 import json
 import os
 import platform
+import signal
 import subprocess
 import time
 from pathlib import Path
@@ -39,8 +44,21 @@ def minutes_to_threshold(episodes, threshold, control_rate_hz=20.0):
     return None
 
 
-def run_one(task, algo, seed, episodes, out_dir, extra_params):
+def read_records(run_dir):
+    path = run_dir / 'episodes.jsonl'
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
+
+
+def run_one(task, algo, seed, episodes, out_dir, extra_params, stop_at_threshold=True, report_only=False):
     run_dir = out_dir / f'{task}-{algo}-s{seed}'
+    result_path = run_dir / 'result.json'
+    if result_path.exists():
+        result = json.loads(result_path.read_text())
+        if result.get('episodes_asked', 0) >= episodes or result.get('minutes_to_threshold') is not None:
+            return result            # finished by an earlier call of the script
+    if report_only:
+        return {'task': task, 'algorithm': algo, 'seed': seed, 'not_run': True, 'minutes_to_threshold': None,
+                'episodes_done_so_far': len(read_records(run_dir))}
     graph = out_dir / 'graph_without_logger.yaml'
     graph.write_text(GRAPH.read_text().replace(', "graph_common/episode_logger"]', ']').replace(
         'console: ["learner"]', 'console: []'))
@@ -51,15 +69,27 @@ def run_one(task, algo, seed, episodes, out_dir, extra_params):
     for p in params:
         command += ['--param', p]
     started = time.monotonic()
-    result = subprocess.run(command, capture_output=True, text=True)
+    with open(out_dir / f'{task}-{algo}-s{seed}.log', 'a') as log:
+        process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT)
+        stopped_early = False
+        while process.poll() is None:
+            time.sleep(5.0)
+            if stop_at_threshold and minutes_to_threshold(read_records(run_dir), THRESHOLDS[task]) is not None:
+                process.send_signal(signal.SIGINT)     # the bringup stops the graph; the learner checkpoints
+                stopped_early = True
+                process.wait()
     wall = time.monotonic() - started
-    records = [json.loads(line) for line in (run_dir / 'episodes.jsonl').read_text().splitlines()] \
-        if (run_dir / 'episodes.jsonl').exists() else []
-    return {'task': task, 'algorithm': algo, 'seed': seed, 'exit_code': result.returncode,
-            'episodes': len(records), 'wall_minutes': round(wall / 60, 2),
-            'practice_minutes': round(sum(r['steps'] for r in records) / 20.0 / 60.0, 2),
-            'minutes_to_threshold': minutes_to_threshold(records, THRESHOLDS[task]),
-            'threshold': THRESHOLDS[task], 'returns': [round(r['return'], 4) for r in records]}
+    records = read_records(run_dir)
+    result = {'task': task, 'algorithm': algo, 'seed': seed, 'exit_code': process.returncode,
+              'episodes_asked': episodes, 'episodes': len(records), 'stopped_at_threshold': stopped_early,
+              'wall_minutes': round(wall / 60, 2),
+              'practice_minutes': round(sum(r['steps'] for r in records) / 20.0 / 60.0, 2),
+              'minutes_to_threshold': minutes_to_threshold(records, THRESHOLDS[task]),
+              'threshold': THRESHOLDS[task], 'returns': [round(r['return'], 4) for r in records],
+              'reasons': [r['reason'] for r in records]}
+    if process.returncode == 0 or stopped_early:
+        result_path.write_text(json.dumps(result))
+    return result
 
 
 def main():
@@ -70,17 +100,23 @@ def main():
     parser.add_argument('--episodes', type=int, default=60)
     parser.add_argument('--out', type=Path, default=ROOT / 'bench/out/learning')
     parser.add_argument('--param', action='append', default=[], help='extra bringup --param for every run')
+    parser.add_argument('--run-to-the-end', action='store_true',
+                        help='keep training after the threshold is reached (default: stop the run there)')
+    parser.add_argument('--report', action='store_true',
+                        help='run nothing: report the runs finished so far under --out (the others as not_run)')
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
-    os.environ.setdefault('ROS_DOMAIN_ID', '94')
+    os.environ.setdefault('ROS_DOMAIN_ID', '150')   # outside the tests' 1-101
     runs = []
-    configs = [(t, a, s) for t in args.tasks for s in args.seeds for a in args.algos]
+    configs = [(t, a, s) for s in args.seeds for a in args.algos for t in args.tasks]
     for task, algo, seed in tqdm(configs, desc='runs', unit='run'):
-        runs.append(run_one(task, algo, seed, args.episodes, args.out, args.param))
+        runs.append(run_one(task, algo, seed, args.episodes, args.out, args.param, not args.run_to_the_end,
+                            args.report))
     summary = {}
     for task in args.tasks:
         for algo in args.algos:
-            reached = [r['minutes_to_threshold'] for r in runs if r['task'] == task and r['algorithm'] == algo]
+            reached = [r['minutes_to_threshold'] for r in runs
+                       if r['task'] == task and r['algorithm'] == algo and not r.get('not_run')]
             summary[f'{task}/{algo}'] = {
                 'seeds_reaching_threshold': sum(m is not None for m in reached), 'seeds': len(reached),
                 'median_minutes_to_threshold': float(np.median([m for m in reached if m is not None]))

@@ -43,13 +43,30 @@ def test_turn_reward_is_minus_squared_wrapped_yaw_error():
         pytest.approx(-math.radians(100) ** 2)
 
 
-def test_terminations_flipped_and_left_arena():
+def test_episode_ends_flipped_terminates_and_left_arena_truncates():
     settings = tasks.TaskSettings()
-    assert tasks.termination_reason(settings, [0.3, 0, 0.12], UPRIGHT) == ''
-    assert tasks.termination_reason(settings, [0.3, 0, 0.05], quat_from_euler(math.radians(70), 0, 0)) == 'flipped'
-    assert tasks.termination_reason(settings, [0.3, 0, 0.05], quat_from_euler(0, math.radians(-80), 1.0)) == 'flipped'
-    assert tasks.termination_reason(settings, [0.9, 0, 0.12], UPRIGHT) == 'left_arena'
-    assert tasks.termination_reason(settings, [0.3, -0.5, 0.12], UPRIGHT) == 'left_arena'
+    assert tasks.end_reason(settings, [0.3, 0, 0.12], UPRIGHT) == ''
+    assert tasks.end_reason(settings, [0.3, 0, 0.12], quat_from_euler(math.radians(40), 0, 0)) == ''
+    assert tasks.end_reason(settings, [0.3, 0, 0.05], quat_from_euler(math.radians(50), 0, 0)) == 'flipped'
+    assert tasks.end_reason(settings, [0.3, 0, 0.05], quat_from_euler(0, math.radians(-80), 1.0)) == 'flipped'
+    assert tasks.end_reason(settings, [0.9, 0, 0.12], UPRIGHT) == 'left_arena'
+    assert tasks.end_reason(settings, [0.3, -0.5, 0.12], UPRIGHT) == 'left_arena'
+    assert 'flipped' in tasks.TERMINAL_REASONS and 'tracking_lost' in tasks.TERMINAL_REASONS
+    assert 'left_arena' not in tasks.TERMINAL_REASONS
+
+
+def test_a_termination_is_charged_the_worst_reward_of_each_step_not_run():
+    stand = tasks.TaskSettings(task='stand')
+    assert tasks.termination_reward(stand, 150) == pytest.approx(150 * -0.12 ** 2)
+    assert tasks.termination_reward(tasks.TaskSettings(task='turn'), 10) == pytest.approx(10 * -math.pi ** 2)
+    assert tasks.termination_reward(tasks.TaskSettings(task='walk', walk_speed_bound=0.3), 20) == pytest.approx(-6.0)
+    assert tasks.termination_reward(stand, 0) == 0.0
+    assert tasks.termination_reward(tasks.TaskSettings(task='stand', termination_penalty=False), 150) == 0.0
+    # So ending early never pays: a flip at step 50 scores as if the torso had lain on the floor
+    # for the rest of the episode, below any 200-step episode that keeps it 3 cm up.
+    flipped_early = 50 * -(0.05 - 0.12) ** 2 + tasks.termination_reward(stand, 150)
+    assert flipped_early == pytest.approx(50 * -(0.05 - 0.12) ** 2 + 150 * -(0.0 - 0.12) ** 2)
+    assert flipped_early < 200 * -(0.03 - 0.12) ** 2
 
 
 def test_unknown_task_is_an_error_naming_it():

@@ -35,11 +35,11 @@ class FakePerception:
     def request(self, episode):
         self.request_pub.publish(Int64(data=episode))
 
-    def frame(self, z=0.10, roll=0.0, vx=0.0):
+    def frame(self, z=0.10, roll=0.0, vx=0.0, x=0.3):
         stamp = self.node.get_clock().now().to_msg()
         pose = PoseStamped()
         pose.header.stamp, pose.header.frame_id = stamp, 'arena'
-        pose.pose.position.x, pose.pose.position.z = 0.3, z
+        pose.pose.position.x, pose.pose.position.z = x, z
         pose.pose.orientation.x, pose.pose.orientation.w = math.sin(roll / 2), math.cos(roll / 2)
         twist = TwistStamped()
         twist.header = pose.header
@@ -97,8 +97,13 @@ def test_flipped_torso_terminates_and_the_next_episode_waits_for_the_learner(mon
     fake.request(0)
     assert run_until(fake, lambda: len(fake.episode(0)) >= 3)
     assert run_until(fake, lambda: any(s.done for s in fake.episode(0)), roll=math.radians(80))
-    last = fake.episode(0)[-1]
+    steps = fake.episode(0)
+    last = steps[-1]
     assert last.terminated and not last.truncated and last.reason == 'flipped'
+    # The flip's reward is charged the worst stand reward (-0.12²) for each of the steps not run.
+    flip_reward = -(0.10 - 0.12) ** 2 + (10 - last.step) * -(0.12 ** 2)
+    assert last.reward == pytest.approx(flip_reward)
+    assert last.episode_return == pytest.approx(sum(s.reward for s in steps))
     # No episode 1 until the learner asks for it, however long poses keep coming.
     run_until(fake, lambda: False, timeout=1.0)
     assert not fake.episode(1)
@@ -112,5 +117,18 @@ def test_poses_that_stop_arriving_end_the_episode(monitor):
     fake.request(0)
     assert run_until(fake, lambda: len(fake.episode(0)) >= 3)
     spin_until(fake.executor, lambda: any(s.done for s in fake.episode(0)), timeout=3)   # no more frames
-    last = fake.episode(0)[-1]
+    steps = fake.episode(0)
+    last = steps[-1]
     assert last.terminated and last.reason == 'tracking_lost'
+    assert last.reward == pytest.approx((10 - last.step) * -(0.12 ** 2))
+    assert last.episode_return == pytest.approx(sum(s.reward for s in steps))
+
+
+def test_leaving_the_arena_truncates(monitor):
+    fake, _ = monitor
+    fake.request(0)
+    assert run_until(fake, lambda: len(fake.episode(0)) >= 3)
+    assert run_until(fake, lambda: any(s.done for s in fake.episode(0)), x=0.9)
+    last = fake.episode(0)[-1]
+    assert last.truncated and not last.terminated and last.reason == 'left_arena'
+    assert last.reward == pytest.approx(-(0.10 - 0.12) ** 2)     # no penalty: the robot could have gone on

@@ -32,13 +32,13 @@ from rl_agents.replay_buffer import ReplayBatch, ReplayBuffer
 from rl_agents.targets import bellman_target, polyak_update
 
 SMALL = {'hidden_sizes': (64, 64), 'batch_size': 128}
-# Test-sized settings. SAC and REDQ start at alpha 0.2 (the SAC paper's fixed value) because
-# the default 1.0 takes longer than this budget to shrink for rewards of size ~1. REDQ runs
-# at an update-to-data ratio of 2 (its default is 20) to fit the time budget.
+# Test-sized settings. SAC starts at alpha 0.2 (the SAC paper's fixed value) because the
+# default 1.0 takes longer than this budget to shrink for rewards of size ~1. REDQ runs at an
+# update-to-data ratio of 2 (its default is 20) to fit the time budget.
 TEST_CONFIGS = {
     'td3': dict(SMALL),
     'sac': dict(SMALL, initial_alpha=0.2),
-    'redq': dict(SMALL, initial_alpha=0.2, utd_ratio=2, policy_delay=2),
+    'redq': dict(SMALL, utd_ratio=2, policy_delay=2),
 }
 OPTIMAL_RETURN = -3.5       # straight to the origin at full speed, on the evaluation starts
 STAY_PUT_RETURN = -32.5     # action 0 throughout, on the same starts
@@ -143,18 +143,26 @@ def _twin_batch(obs_dim=3, action_dim=2):
     return ReplayBatch(obs, actions, torch.tensor([0.7, 0.7]), next_obs, torch.tensor([1.0, 0.0]))
 
 
-def test_td3_target_terminated_vs_truncated():
-    agent = make_agent('td3', 3, 2, dict(SMALL, policy_noise=0.0), device='cpu')
+@pytest.mark.parametrize('name', ['td3', 'redq'])
+def test_td3_target_terminated_vs_truncated(name):
+    agent = make_agent(name, 3, 2, dict(SMALL, policy_noise=0.0), device='cpu')
     batch = _twin_batch()
+    torch.manual_seed(11)
     y = agent.compute_critic_target(batch)
+    # The expected value, drawing REDQ's random subset of M target critics in the same order.
+    torch.manual_seed(11)
     with torch.no_grad():
-        next_q = agent.critic_target(batch.next_obs, agent.actor_target(batch.next_obs)).min(dim=0).values
+        members = None
+        if name == 'redq':
+            members = torch.randperm(agent.config.num_critics)[:agent.config.num_target_critics]
+        next_q = agent.critic_target(batch.next_obs, agent.actor_target(batch.next_obs),
+                                     members=members).min(dim=0).values
     assert y[0] == pytest.approx(0.7, abs=1e-7)                        # terminal: no future
     assert y[1] == pytest.approx(0.7 + 0.99 * next_q[1].item(), rel=1e-6)   # truncated: bootstraps
     assert abs(next_q[1].item()) > 1e-3
 
 
-@pytest.mark.parametrize('name', ['sac', 'redq'])
+@pytest.mark.parametrize('name', ['sac'])
 def test_soft_target_terminated_vs_truncated(name):
     agent = make_agent(name, 3, 2, SMALL, device='cpu')
     batch = _twin_batch()
@@ -163,11 +171,8 @@ def test_soft_target_terminated_vs_truncated(name):
     # The expected value, drawing the same random numbers in the same order as the agent.
     torch.manual_seed(11)
     with torch.no_grad():
-        members = None
-        if name == 'redq':
-            members = torch.randperm(agent.config.num_critics)[:agent.config.num_target_critics]
         next_action, next_log_prob = agent.actor(batch.next_obs)
-        next_q = agent.critic_target(batch.next_obs, next_action, members=members).min(dim=0).values
+        next_q = agent.critic_target(batch.next_obs, next_action).min(dim=0).values
         next_value = next_q - agent.temperature.alpha * next_log_prob
     assert y[0] == pytest.approx(0.7, abs=1e-7)
     assert y[1] == pytest.approx(0.7 + 0.99 * next_value[1].item(), rel=1e-6)
@@ -262,7 +267,7 @@ def test_make_agent_settings():
     agent = make_agent('redq', 116, 8, {'hidden_sizes': [32, 32], 'utd_ratio': 5}, device='cpu')
     assert agent.config.hidden_sizes == (32, 32)
     assert agent.updates_per_env_step == 5 and agent.config.num_critics == 10
-    assert agent.target_entropy == -8.0
+    assert make_agent('sac', 116, 8, device='cpu').target_entropy == -8.0
     assert make_agent('td3', 4, 2, device='cpu').updates_per_env_step == 1
     with pytest.raises(ValueError, match='learning_rate'):
         make_agent('sac', 4, 2, {'learning_rate': 1e-3})
@@ -352,7 +357,7 @@ def test_resumed_training_matches_uninterrupted(name, tmp_path):
     for key, value in uninterrupted.items():
         assert torch.equal(value, resumed[key]), f'{key} differs after resuming'
     assert resumed_agent.num_updates == agent.num_updates
-    if name != 'td3':
+    if name == 'sac':
         assert torch.equal(resumed_agent.temperature.log_alpha, agent.temperature.log_alpha)
 
 

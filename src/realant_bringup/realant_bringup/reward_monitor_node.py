@@ -4,9 +4,12 @@ It turns the estimated torso `pose` and `twist` (never simulator ground
 truth) into one step record per control period on `episode_status`, and runs
 the episode life cycle:
 
-    reset --(learner ready)--> running --(time limit)--------> truncated --> reset
-                                   \\----(flipped, left the arena,
-                                          tracking lost)------> terminated --> reset
+    reset --(learner ready)--> running --(time limit, left the arena)--> truncated --> reset
+                                   \\----(flipped, tracking lost)---------> terminated --> reset
+
+A termination's last reward is charged the task's worst step reward for each
+step the episode did not run (realant_bringup.tasks), so that ending early
+never pays.
 
 `episode_status` (diagnostic_msgs/DiagnosticArray, reliable; the format is
 in graph_common.episode_status): one message per step, stamped with the
@@ -53,6 +56,10 @@ class RewardMonitor(Node):
         self.declare_parameter('max_tilt_deg', math.degrees(defaults.max_tilt), described('flipped beyond this'))
         self.declare_parameter('arena_min', list(defaults.arena_min), described('x, y lower bounds, m'))
         self.declare_parameter('arena_max', list(defaults.arena_max), described('x, y upper bounds, m'))
+        self.declare_parameter('walk_speed_bound', defaults.walk_speed_bound,
+                               described("walk: m/s; the worst step reward is minus this"))
+        self.declare_parameter('termination_penalty', defaults.termination_penalty,
+                               described('charge a termination the worst reward of each step not run'))
         self.declare_parameter('pose_timeout_s', 0.5, described('no pose this long mid-episode: tracking lost'))
         self.declare_parameter('reset_duration_s', 1.0, described('servos held at neutral between episodes'))
         self.declare_parameter('reset_service', '', described("service putting the robot back ('' = none)"))
@@ -64,7 +71,8 @@ class RewardMonitor(Node):
         self.settings = tasks.TaskSettings(
             task=get('task'), stand_height=get('stand_height'), turn_target_yaw=get('turn_target_yaw'),
             walk_direction=get('walk_direction'), max_tilt=math.radians(get('max_tilt_deg')),
-            arena_min=tuple(get('arena_min')), arena_max=tuple(get('arena_max')))
+            arena_min=tuple(get('arena_min')), arena_max=tuple(get('arena_max')),
+            walk_speed_bound=get('walk_speed_bound'), termination_penalty=get('termination_penalty'))
         if self.settings.task not in tasks.TASKS:
             raise ValueError(f"parameter 'task': unknown task '{self.settings.task}' (choose one of "
                              f"{', '.join(tasks.TASKS)})")
@@ -121,14 +129,16 @@ class RewardMonitor(Node):
         if self.last_step_ns is not None:
             self.step += 1
         self.last_step_ns = stamp
-        self.episode_return += reward
-        reason = tasks.termination_reason(self.settings, position, quaternion)
+        reason = tasks.end_reason(self.settings, position, quaternion)
         if reason:
-            self._end_episode(twist.header.stamp, reward, terminated=True, reason=reason)
-        elif self.step >= self.max_steps:
+            self._end_episode(twist.header.stamp, reward, terminated=reason in tasks.TERMINAL_REASONS,
+                              reason=reason)
+            return
+        if self.step >= self.max_steps:
             self._end_episode(twist.header.stamp, reward, terminated=False, reason='time_limit')
-        else:
-            self._publish_status(twist.header.stamp, reward)
+            return
+        self.episode_return += reward
+        self._publish_status(twist.header.stamp, reward)
 
     # --- life cycle ---
     def _tick(self):
@@ -160,6 +170,9 @@ class RewardMonitor(Node):
         self.get_logger().info(f'episode {index} starts ({self.settings.task})')
 
     def _end_episode(self, stamp, reward, terminated, reason):
+        if terminated:
+            reward += tasks.termination_reward(self.settings, self.max_steps - self.step)
+        self.episode_return += reward
         self._publish_status(stamp, reward, terminated=terminated, truncated=not terminated, reason=reason)
         self.get_logger().info(f'episode {self.episode} {reason}: {self.step} steps, return {self.episode_return:.3f}')
         self.phase = 'reset'

@@ -8,6 +8,16 @@ shared by the reward monitor and any offline analysis of recorded episodes.
          direction (m/s; x by default);
 - stand: r = -(z - z_target)², z_target = 0.12 m;
 - turn:  r = -(yaw_target - yaw)², the yaw difference wrapped to [-π, π].
+
+How an episode ends matters as much as its rewards. Flipping over (or the
+camera losing the torso, which in practice means it tipped) is a true
+termination: nothing the robot does afterwards counts. Leaving the arena is
+not: the robot could have gone on, we just stop watching, so it is a
+truncation like the time limit and the learner bootstraps through it.
+Because stand and turn rewards are never positive, ending early would pay
+(fewer negative steps); so a termination is charged the task's worst step
+reward for every step the episode did not run (`termination_reward`),
+which makes ending never better than carrying on.
 """
 import math
 from dataclasses import dataclass
@@ -17,6 +27,7 @@ import numpy as np
 from graph_common import transforms as tf
 
 TASKS = ('stand', 'turn', 'walk')
+TERMINAL_REASONS = ('flipped', 'tracking_lost')   # the others ('left_arena', 'time_limit') truncate
 
 
 @dataclass
@@ -25,9 +36,12 @@ class TaskSettings:
     stand_height: float = 0.12          # m, torso centre
     turn_target_yaw: float = math.pi / 2  # rad, in the arena frame
     walk_direction: float = 0.0         # rad, direction in the arena the robot should walk
-    max_tilt: float = math.radians(60.0)  # |roll| or |pitch| beyond this: flipped
+    max_tilt: float = math.radians(45.0)  # |roll| or |pitch| beyond this: flipped (the board
+                                          # is lost to the camera soon after)
     arena_min: tuple = (-0.05, -0.35)   # x, y bounds the torso must stay within (m)
     arena_max: tuple = (0.75, 0.35)
+    walk_speed_bound: float = 0.3       # m/s; walk's worst step reward is -walk_speed_bound
+    termination_penalty: bool = True    # charge a termination the worst reward of each step not run
 
 
 def reward(settings: TaskSettings, position, quaternion, linear_velocity) -> float:
@@ -42,8 +56,27 @@ def reward(settings: TaskSettings, position, quaternion, linear_velocity) -> flo
     raise ValueError(f"unknown task '{settings.task}' (choose one of {', '.join(TASKS)})")
 
 
-def termination_reason(settings: TaskSettings, position, quaternion) -> str:
-    """'' while the episode may go on, else why it must end (a true termination, not a time limit)."""
+def worst_step_reward(settings: TaskSettings) -> float:
+    """The lowest reward a step of the task gives in practice (stand: torso on the floor)."""
+    if settings.task == 'walk':
+        return -settings.walk_speed_bound
+    if settings.task == 'stand':
+        return -settings.stand_height ** 2
+    if settings.task == 'turn':
+        return -math.pi ** 2
+    raise ValueError(f"unknown task '{settings.task}' (choose one of {', '.join(TASKS)})")
+
+
+def termination_reward(settings: TaskSettings, steps_not_run: int) -> float:
+    """Added to a terminated episode's last reward: the worst step reward for each step it lost."""
+    if not settings.termination_penalty:
+        return 0.0
+    return max(steps_not_run, 0) * worst_step_reward(settings)
+
+
+def end_reason(settings: TaskSettings, position, quaternion) -> str:
+    """'' while the episode may go on, else why it ends: 'flipped' (a termination, see
+    TERMINAL_REASONS) or 'left_arena' (a truncation)."""
     roll, pitch, _ = tf.quaternion_to_euler(quaternion)
     if abs(roll) > settings.max_tilt or abs(pitch) > settings.max_tilt:
         return 'flipped'

@@ -14,14 +14,17 @@ common interface, used by the learner node and the tests:
   optimizers, entropy temperature and the update counter, so training
   resumes exactly (checkpoint.py adds the replay buffer and RNG states).
 
-Subclasses implement `_policy_action` (acting) and `_update_step` (one
-gradient step on one batch), and list in `_saved_attributes` the modules
-and optimizers that make up their state.
+Subclasses implement `_policy_action` (acting), `compute_critic_target`
+(the Bellman target y) and `_update_step` (one gradient step on one batch),
+and list in `_saved_attributes` the modules and optimizers that make up their
+state. The critic regression towards y is the same for all three
+algorithms and lives here (`_update_critics`).
 """
 import dataclasses
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from rl_agents.device import pick_device
 from rl_agents.replay_buffer import ReplayBatch, ReplayBuffer
@@ -98,6 +101,20 @@ class OffPolicyAgent:
         """One gradient step; returns 0-d tensors of metrics. `self.num_updates` counts earlier steps."""
         raise NotImplementedError
 
+    def compute_critic_target(self, batch: ReplayBatch) -> torch.Tensor:
+        """The Bellman target y [B] every critic regresses on."""
+        raise NotImplementedError
+
+    def _update_critics(self, batch: ReplayBatch) -> dict:
+        # Critic loss: sum_i mean_B (Q_i(s, a) - y)^2, every critic of the ensemble towards the same y.
+        y = self.compute_critic_target(batch)
+        q = self.critic(batch.obs, batch.actions)                                      # [N, B]
+        critic_loss = F.mse_loss(q, y.expand_as(q), reduction='none').mean(dim=1).sum()
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_optimizer.step()
+        return {'critic_loss': critic_loss, 'q_mean': q.mean()}
+
     # --- saving -----------------------------------------------------------------------------------
     def state_dict(self) -> dict:
         state = {
@@ -114,6 +131,10 @@ class OffPolicyAgent:
         if found != expected:
             raise ValueError(f'saved state is for (algorithm, obs_dim, action_dim) = {found}, '
                              f'this agent is {expected}')
+        missing = [attribute for attribute in self._saved_attributes if attribute not in state]
+        if missing:
+            raise ValueError(f'saved {self.name} state has no {", ".join(missing)}: it was written by '
+                             f'another version of {self.name}; start a new run directory')
         for attribute in self._saved_attributes:
             getattr(self, attribute).load_state_dict(state[attribute])
         self.num_updates = int(state['num_updates'])

@@ -14,14 +14,13 @@ to exploit errors in its critics. The soft state value is
 - Temperature: alpha is learned so that the policy's entropy stays near
   `target_entropy` (default -|A|, the heuristic of the SAC paper).
 
-REDQ (redq.py) is built on this class: it changes the critic target and the
-Q that the actor climbs, nothing else.
+The critics regress on y with the loss shared by all three algorithms
+(base.OffPolicyAgent._update_critics).
 """
 import copy
 from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
 
 from rl_agents.base import OffPolicyAgent, adam
 from rl_agents.networks import CriticEnsemble, EntropyTemperature, SquashedGaussianActor
@@ -81,16 +80,6 @@ class SAC(OffPolicyAgent):
     def policy_q(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """The Q the actor climbs: min_i Q_i(s, a) over the twin critics."""
         return self.critic(obs, action).min(dim=0).values
-
-    def _update_critics(self, batch: ReplayBatch) -> dict:
-        # Critic loss: sum_i mean_B (Q_i(s, a) - y)^2, every critic towards the same target y.
-        y = self.compute_critic_target(batch)
-        q = self.critic(batch.obs, batch.actions)                                      # [N, B]
-        critic_loss = F.mse_loss(q, y.expand_as(q), reduction='none').mean(dim=1).sum()
-        self.critic_optimizer.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        self.critic_optimizer.step()
-        return {'critic_loss': critic_loss, 'q_mean': q.mean()}
 
     def _update_actor_and_temperature(self, batch: ReplayBatch) -> dict:
         # Actor loss: mean_B [alpha log pi(a|s) - Q(s, a)], a = tanh(mu + sigma eps) reparameterised.

@@ -11,12 +11,12 @@ a policy maximising a learned Q exploits:
    `policy_delay` critic updates, after the critics have caught up.
 
 Exploration adds Gaussian noise N(0, exploration_noise) to mu(s).
+REDQ (redq.py) is built on this class, as in the RealAnt experiments.
 """
 import copy
 from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
 
 from rl_agents.base import OffPolicyAgent, adam
 from rl_agents.networks import CriticEnsemble, DeterministicActor
@@ -33,6 +33,7 @@ class TD3Config:
     tau: float = 0.005                 # Polyak averaging rate of the target networks
     batch_size: int = 256              # transitions per gradient step
     utd_ratio: int = 1                 # gradient steps per collected transition
+    num_critics: int = 2               # critics in the ensemble (2: TD3's twin critics)
     policy_delay: int = 2              # critic updates per actor / target update
     policy_noise: float = 0.2          # std of the target policy smoothing noise
     noise_clip: float = 0.5            # the smoothing noise is clipped to [-noise_clip, noise_clip]
@@ -44,14 +45,18 @@ class TD3(OffPolicyAgent):
     _saved_attributes = ('actor', 'actor_target', 'critic', 'critic_target', 'actor_optimizer', 'critic_optimizer')
 
     def __init__(self, obs_dim: int, action_dim: int, config: TD3Config | None = None, device=None):
-        super().__init__(obs_dim, action_dim, config or TD3Config(), device)
+        super().__init__(obs_dim, action_dim, config or self._default_config(), device)
         c = self.config
         self.actor = DeterministicActor(obs_dim, action_dim, c.hidden_sizes).to(self.device)
-        self.critic = CriticEnsemble(2, obs_dim, action_dim, c.hidden_sizes).to(self.device)
+        self.critic = CriticEnsemble(c.num_critics, obs_dim, action_dim, c.hidden_sizes).to(self.device)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.actor_optimizer = adam(self.actor.parameters(), lr=c.actor_lr)
         self.critic_optimizer = adam(self.critic.parameters(), lr=c.critic_lr)
+
+    @staticmethod
+    def _default_config():
+        return TD3Config()
 
     def _policy_action(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
         action = self.actor(obs)
@@ -59,38 +64,40 @@ class TD3(OffPolicyAgent):
             action = action + self.config.exploration_noise * torch.randn_like(action)
         return action
 
+    def smoothed_target_action(self, next_obs: torch.Tensor) -> torch.Tensor:
+        """a' = clip(mu'(s') + eps, -1, 1), eps = clip(N(0, policy_noise), -noise_clip, noise_clip)."""
+        c = self.config
+        next_action = self.actor_target(next_obs)
+        smoothing = (c.policy_noise * torch.randn_like(next_action)).clamp(-c.noise_clip, c.noise_clip)
+        return (next_action + smoothing).clamp(-1.0, 1.0)
+
     @torch.no_grad()
     def compute_critic_target(self, batch: ReplayBatch) -> torch.Tensor:
-        """y = r + gamma (1 - terminated) min_{i=1,2} Q'_i(s', clip(mu'(s') + eps, -1, 1)),
-        eps = clip(N(0, policy_noise), -noise_clip, noise_clip)."""
-        c = self.config
-        next_action = self.actor_target(batch.next_obs)
-        smoothing = (c.policy_noise * torch.randn_like(next_action)).clamp(-c.noise_clip, c.noise_clip)
-        next_action = (next_action + smoothing).clamp(-1.0, 1.0)
+        """y = r + gamma (1 - terminated) min_{i=1,2} Q'_i(s', a'), a' the smoothed target action."""
+        next_action = self.smoothed_target_action(batch.next_obs)
         next_q = self.critic_target(batch.next_obs, next_action).min(dim=0).values   # [2, B] -> [B]
-        return bellman_target(batch.rewards, batch.terminated, next_q, c.gamma)
+        return bellman_target(batch.rewards, batch.terminated, next_q, self.config.gamma)
+
+    def policy_q(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """The Q the actor climbs: Q_1(s, a), the deterministic policy gradient through critic 1."""
+        return self.critic(obs, action)[0]
+
+    def _update_actor(self, batch: ReplayBatch) -> dict:
+        # Actor loss: -mean_B Q(s, mu(s)). The critics are frozen: the gradient passes through
+        # them to the action but must only move the actor.
+        self._set_requires_grad(self.critic, False)
+        actor_loss = -self.policy_q(batch.obs, self.actor(batch.obs)).mean()
+        self._set_requires_grad(self.critic, True)
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        self.actor_optimizer.step()
+        return {'actor_loss': actor_loss}
 
     def _update_step(self, batch: ReplayBatch) -> dict:
-        c = self.config
-        # Critic loss: sum_i mean_B (Q_i(s, a) - y)^2, both critics towards the same target y.
-        y = self.compute_critic_target(batch)
-        q = self.critic(batch.obs, batch.actions)                                      # [2, B]
-        critic_loss = F.mse_loss(q, y.expand_as(q), reduction='none').mean(dim=1).sum()
-        self.critic_optimizer.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        self.critic_optimizer.step()
-        metrics = {'critic_loss': critic_loss, 'q_mean': q.mean()}
-
-        if (self.num_updates + 1) % c.policy_delay == 0:
-            # Actor loss: -mean_B Q_1(s, mu(s)), the deterministic policy gradient through critic 1.
-            self._set_requires_grad(self.critic, False)
-            actor_loss = -self.critic(batch.obs, self.actor(batch.obs))[0].mean()
-            self._set_requires_grad(self.critic, True)
-            self.actor_optimizer.zero_grad(set_to_none=True)
-            actor_loss.backward()
-            self.actor_optimizer.step()
+        metrics = self._update_critics(batch)
+        if (self.num_updates + 1) % self.config.policy_delay == 0:
+            metrics.update(self._update_actor(batch))
             # Targets trail the online networks: theta' <- (1 - tau) theta' + tau theta.
-            polyak_update(self.actor, self.actor_target, c.tau)
-            polyak_update(self.critic, self.critic_target, c.tau)
-            metrics['actor_loss'] = actor_loss
+            polyak_update(self.actor, self.actor_target, self.config.tau)
+            polyak_update(self.critic, self.critic_target, self.config.tau)
         return metrics
