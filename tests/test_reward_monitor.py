@@ -132,3 +132,27 @@ def test_leaving_the_arena_truncates(monitor):
     last = fake.episode(0)[-1]
     assert last.truncated and not last.terminated and last.reason == 'left_arena'
     assert last.reward == pytest.approx(-(0.10 - 0.12) ** 2)     # no penalty: the robot could have gone on
+
+
+def test_reset_sequence_neutral_then_optional_standup(rclpy_context, node_processes):
+    standup_deg = [0.0, 90.0] * 4
+    node_processes.start('realant_bringup', 'reward_monitor', '-p', 'task:=stand', '-p', 'max_steps:=5',
+                         '-p', 'reset_duration_s:=0.3', '-p', 'standup_duration_s:=0.3',
+                         '-p', f'standup_pose_deg:={standup_deg}', namespace='/realant')
+    node = rclpy.create_node('monitor_probe', context=rclpy_context)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    fake = FakePerception(node, executor)
+    assert spin_until(executor, lambda: fake.pose_pub.get_subscription_count() > 0
+                      and fake.request_pub.get_subscription_count() > 0, timeout=20)
+    fake.request(0)
+    assert run_until(fake, lambda: len(fake.episode(0)) >= 1)
+    # Before the first episode: the neutral pose, then the standup pose, then the episode.
+    poses = []
+    for command in fake.commands:
+        if not poses or not np.allclose(poses[-1], command):
+            poses.append(command)
+    assert len(poses) == 2
+    np.testing.assert_allclose(poses[0], robot_spec.NEUTRAL_POSE)
+    np.testing.assert_allclose(poses[1], np.radians(standup_deg))
+    node.destroy_node()

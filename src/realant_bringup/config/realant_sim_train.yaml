@@ -36,6 +36,8 @@ bringup:
     task: stand                 # stand | turn | walk
     max_steps: 200              # 10 s at 20 Hz; the time limit is a truncation
     reset_duration_s: 1.0
+    max_tilt_deg: 45.0          # flipped (a termination) beyond this roll or pitch
+    termination_penalty: true   # a termination is charged the worst step reward of each step not run
     reset_service: /sim/realant/reset   # the simulated human who puts a flipped robot back
     algorithm: redq
     seed: 0

@@ -19,9 +19,10 @@ the step it arrives at, as the result of the action before it.
 The learner says when it is ready for an episode on `learner/next_episode`
 (std_msgs/Int64, transient local: the index it wants next, -1 while busy
 training). During a reset the monitor itself commands the servos to the
-neutral pose (the robot has no free reset); with `reset_service` set (the
-simulator's, standing in for a human), a robot that flipped or left the
-arena is also put back. If poses stop arriving mid-episode, the episode
+neutral pose (the robot has no free reset) for `reset_duration_s`, then,
+with `standup_pose_deg` set, to that pose for `standup_duration_s`; with
+`reset_service` set (the simulator's, standing in for a human), a robot that
+flipped or left the arena is also put back. If poses stop arriving mid-episode, the episode
 ends ('tracking_lost') and the robot is held still instead of acting on
 stale data.
 """
@@ -62,6 +63,9 @@ class RewardMonitor(Node):
                                described('charge a termination the worst reward of each step not run'))
         self.declare_parameter('pose_timeout_s', 0.5, described('no pose this long mid-episode: tracking lost'))
         self.declare_parameter('reset_duration_s', 1.0, described('servos held at neutral between episodes'))
+        self.declare_parameter('standup_pose_deg', [0.0], described(
+            "optional pose after the neutral one in a reset (8 angles, deg, JOINT_NAMES order; [0.0] = none)"))
+        self.declare_parameter('standup_duration_s', 1.0, described('how long the standup pose is held'))
         self.declare_parameter('reset_service', '', described("service putting the robot back ('' = none)"))
         self.declare_parameter('wait_for_learner', True, described('start episodes only when the learner asks'))
         self.declare_parameter('algorithm', '', described('recorded in episode_status for the logs'))
@@ -79,8 +83,13 @@ class RewardMonitor(Node):
         self.max_steps = get('max_steps')
         self.period_ns = int(1e9 / get('control_rate_hz'))
         self.pose_timeout_ns = int(get('pose_timeout_s') * 1e9)
-        self.reset_duration_ns = int(get('reset_duration_s') * 1e9)
         self.wait_for_learner = get('wait_for_learner')
+        standup = list(get('standup_pose_deg'))
+        # The reset sequence: (pose, seconds) commanded in turn before the next episode may start.
+        self.reset_sequence = [(robot_spec.NEUTRAL_POSE, get('reset_duration_s'))]
+        if len(standup) > 1:
+            self.reset_sequence.append((robot_spec.validate_joint_vector(np.radians(standup), 'standup_pose_deg'),
+                                        get('standup_duration_s')))
         self.labels = {'task': self.settings.task, 'algorithm': get('algorithm'), 'seed': str(get('seed'))}
 
         reliable = QoSProfile(depth=50)
@@ -101,7 +110,7 @@ class RewardMonitor(Node):
         self.episode_return = 0.0
         self.last_step_ns = None        # stamp of the last step's observation
         self.last_pose_clock_ns = None  # node clock when the last pose arrived
-        self.reset_until_ns = None
+        self.reset_started_ns = None    # node clock when the reset phase began
         self.needs_put_back = False
 
     # --- inputs ---
@@ -148,23 +157,30 @@ class RewardMonitor(Node):
                 self.get_logger().warn('no pose for too long: ending the episode and holding the robot still')
                 self._end_episode(self.get_clock().now().to_msg(), 0.0, terminated=True, reason='tracking_lost')
             return
-        # reset phase: command the neutral pose for reset_duration, then start when the learner asks.
-        # (Commands stop after that: the servos hold, and a lockstep simulator idles while the learner trains.)
-        if self.reset_until_ns is None or now < self.reset_until_ns:
-            self.command_pub.publish(joint_command_message(robot_spec.NEUTRAL_POSE))
-        if self.reset_until_ns is None:
-            self.reset_until_ns = now + self.reset_duration_ns
+        # reset phase: each pose of the reset sequence in turn (neutral, then the optional standup),
+        # then start when the learner asks. (Commands stop after that: the servos hold, and a
+        # lockstep simulator idles while the learner trains.)
+        if self.reset_started_ns is None:
+            self.reset_started_ns = now
             if self.needs_put_back and self.reset_client is not None:
                 self.reset_client.call_async(Trigger.Request())
             self.needs_put_back = False
-        if now >= self.reset_until_ns and self.requested_episode >= 0:
+        elapsed_s, pose = (now - self.reset_started_ns) / 1e9, None
+        for sequence_pose, seconds in self.reset_sequence:
+            if elapsed_s < seconds:
+                pose = sequence_pose
+                break
+            elapsed_s -= seconds
+        if pose is not None:
+            self.command_pub.publish(joint_command_message(pose))
+        elif self.requested_episode >= 0:
             self._start_episode(self.requested_episode)
 
     def _start_episode(self, index):
         self.episode, self.phase = index, 'running'
         self.step, self.episode_return, self.last_step_ns = 0, 0.0, None
         self.last_pose_clock_ns = self.get_clock().now().nanoseconds
-        self.reset_until_ns = None
+        self.reset_started_ns = None
         if self.wait_for_learner:
             self.requested_episode = -1    # the learner asks again for the one after
         self.get_logger().info(f'episode {index} starts ({self.settings.task})')
