@@ -52,18 +52,25 @@ class FakePerception:
         return [s for s in self.steps if s.episode == index]
 
 
-@pytest.fixture
-def monitor(rclpy_context, node_processes):
+def start_monitor(rclpy_context, node_processes, *parameters):
+    """The monitor as a process (stand, 10-step episodes unless `parameters` say otherwise) and its fake peers."""
     proc = node_processes.start('realant_bringup', 'reward_monitor', '-p', 'task:=stand', '-p', 'max_steps:=10',
-                                '-p', 'reset_duration_s:=0.2', '-p', 'pose_timeout_s:=0.4', namespace='/realant')
+                                '-p', 'reset_duration_s:=0.2', '-p', 'pose_timeout_s:=0.4', *parameters,
+                                namespace='/realant')
     node = rclpy.create_node('monitor_probe', context=rclpy_context)
     executor = SingleThreadedExecutor(context=rclpy_context)
     executor.add_node(node)
     fake = FakePerception(node, executor)
     assert spin_until(executor, lambda: fake.pose_pub.get_subscription_count() > 0
                       and fake.request_pub.get_subscription_count() > 0, timeout=20)
+    return fake, proc
+
+
+@pytest.fixture
+def monitor(rclpy_context, node_processes):
+    fake, proc = start_monitor(rclpy_context, node_processes)
     yield fake, proc
-    node.destroy_node()
+    fake.node.destroy_node()
 
 
 def run_until(fake, predicate, timeout=10.0, **frame):
@@ -136,15 +143,8 @@ def test_leaving_the_arena_truncates(monitor):
 
 def test_reset_sequence_neutral_then_optional_standup(rclpy_context, node_processes):
     standup_deg = [0.0, 90.0] * 4
-    node_processes.start('realant_bringup', 'reward_monitor', '-p', 'task:=stand', '-p', 'max_steps:=5',
-                         '-p', 'reset_duration_s:=0.3', '-p', 'standup_duration_s:=0.3',
-                         '-p', f'standup_pose_deg:={standup_deg}', namespace='/realant')
-    node = rclpy.create_node('monitor_probe', context=rclpy_context)
-    executor = SingleThreadedExecutor(context=rclpy_context)
-    executor.add_node(node)
-    fake = FakePerception(node, executor)
-    assert spin_until(executor, lambda: fake.pose_pub.get_subscription_count() > 0
-                      and fake.request_pub.get_subscription_count() > 0, timeout=20)
+    fake, _ = start_monitor(rclpy_context, node_processes, '-p', 'reset_duration_s:=0.3',
+                            '-p', 'standup_duration_s:=0.3', '-p', f'standup_pose_deg:={standup_deg}')
     fake.request(0)
     assert run_until(fake, lambda: len(fake.episode(0)) >= 1)
     # Before the first episode: the neutral pose, then the standup pose, then the episode.
@@ -155,4 +155,4 @@ def test_reset_sequence_neutral_then_optional_standup(rclpy_context, node_proces
     assert len(poses) == 2
     np.testing.assert_allclose(poses[0], robot_spec.NEUTRAL_POSE)
     np.testing.assert_allclose(poses[1], np.radians(standup_deg))
-    node.destroy_node()
+    fake.node.destroy_node()
