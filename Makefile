@@ -49,7 +49,8 @@ demo: $(STAMP_BUILD)
 test: $(STAMP_BUILD)
 	$(WITH_ENV) python -m pytest tests
 
-# Benchmarks (one JSON line each; figures go in docs/BENCHMARKS.md). bench-learning takes hours on a CPU.
+# Benchmarks (one JSON line each; figures go in docs/BENCHMARKS.md). bench-learning takes hours on a CPU;
+# it is resumable: a second call reuses the finished runs under bench/out/learning and resumes the others.
 bench: $(STAMP_BUILD)
 	$(WITH_ENV) python bench/pose_accuracy.py
 	$(WITH_ENV) python bench/learner_throughput.py
