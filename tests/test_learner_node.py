@@ -2,6 +2,7 @@
 import json
 import math
 
+import numpy as np
 import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -95,3 +96,8 @@ def test_learner_acts_each_step_and_closes_an_episode_that_lost_tracking(robot):
     assert [(r['episode'], r['reason'], r['steps']) for r in records] == [(0, 'tracking_lost', 4), (1, 'time_limit', 3)]
     assert records[1]['updates'] == 3      # TD3's update-to-data ratio 1 × 3 transitions (under the cap of 5)
     assert (run_dir / 'learning_curve.png').exists() and list((run_dir / 'checkpoints').glob('ckpt_*'))
+    # Stand's rewards are stored scaled by RealAnt's choice for the task (1000); returns stay in m².
+    assert records[0]['reward_scale'] == 1000.0 and records[1]['return'] == pytest.approx(-0.03)
+    newest = sorted((run_dir / 'checkpoints').glob('ckpt_*'))[-1]
+    with np.load(newest / 'replay_buffer.npz') as saved:
+        assert saved['rewards'][:7] == pytest.approx([-10.0] * 7)

@@ -2,7 +2,7 @@
 
 The learner (rl_agents) is robot-agnostic. It loads this class by name (its
 `observation_spec` parameter) and only ever calls `attach`, `observation`,
-`reset`, `command` and reads `obs_dim` / `action_dim`.
+`reset`, `command`, `reward_scale` and reads `obs_dim` / `action_dim`.
 
 Observation, as in the RealAnt software: per control step 29 values,
     torso linear velocity (3, m/s, arena frame), torso height (1, m),
@@ -24,7 +24,7 @@ from std_msgs.msg import Float64MultiArray
 
 from graph_common import transforms as tf
 from graph_common.stamped_buffer import StampedBuffer
-from realant_bringup import robot_spec
+from realant_bringup import robot_spec, tasks
 from realant_bringup.joint_commands import joint_command_message
 
 FRAME_SIZE = 29
@@ -92,3 +92,8 @@ class RealAntObservationSpec:
     def command(self, action):
         """The joint_commands message for an action in [-1, 1]^8."""
         return joint_command_message(action_to_joint_targets(action))
+
+    @staticmethod
+    def reward_scale(task: str) -> float:
+        """What the learner multiplies this task's rewards by before storing them (tasks.py says why)."""
+        return tasks.LEARNING_REWARD_SCALE.get(task, 1.0)

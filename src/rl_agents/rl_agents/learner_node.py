@@ -10,7 +10,10 @@ Per control step (an `episode_status` message from the reward monitor,
 graph_common.episode_status): observation at the step's stamp → store the
 transition (previous observation, previous action, this step's reward, this
 observation, terminated) → act (uniform random during the warm-up episodes,
-then the policy) → publish the command.
+then the policy) → publish the command. Rewards are stored multiplied by
+`reward_scale` (0: the spec's `reward_scale(task)` for the task the monitor
+reports, if it has one, else 1), so that tiny rewards do not drown in the
+critics' noise; returns are logged and plotted unscaled.
 
 Between episodes, while the robot stands idle (the anchors' scheme; training
 at an update-to-data ratio of 20 cannot keep pace with 20 Hz on a CPU), it
@@ -69,6 +72,8 @@ class Learner(Node):
         self.declare_parameter('buffer_capacity', 200_000, described('replay buffer size, transitions'))
         self.declare_parameter('max_updates_per_episode', 0, described('cap on updates between episodes (0 = none)'))
         self.declare_parameter('control_rate_hz', 20.0, described('for practice time in the curve'))
+        self.declare_parameter('reward_scale', 0.0, described(
+            "rewards are stored times this (0 = the observation spec's choice for the task)"))
         self.declare_parameter('device', '', described("torch device ('' = CUDA when available, else CPU)"))
         get = lambda name: self.get_parameter(name).value  # noqa: E731
 
@@ -77,6 +82,8 @@ class Learner(Node):
         self.warmup_episodes = get('warmup_episodes')
         self.max_updates = get('max_updates_per_episode')
         self.control_rate = get('control_rate_hz')
+        self.reward_scale_parameter = get('reward_scale')
+        self.reward_scale = None        # fixed by the first step (the task comes with it)
         self.run_dir = Path(get('run_dir'))
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.log = ThrottledLog(self.get_logger())
@@ -129,6 +136,8 @@ class Learner(Node):
         if self.done or step.episode != self.counters['episode']:
             return   # not the episode this learner asked for (e.g. a resumed run's monitor is behind)
         self.labels = step.labels
+        if self.reward_scale is None:
+            self.reward_scale = self._choose_reward_scale(step.labels.get('task', ''))
         self.pending = (stamp_to_ns(message.header.stamp), step, time.monotonic() + 0.25)
         self._retry_pending()
 
@@ -156,7 +165,8 @@ class Learner(Node):
     def _step(self, observation, step):
         if self.previous is not None:
             previous_observation, previous_action = self.previous
-            self.buffer.add(previous_observation, previous_action, step.reward, observation, step.terminated)
+            self.buffer.add(previous_observation, previous_action, step.reward * self.reward_scale, observation,
+                            step.terminated)
             self.counters['env_steps'] += 1
             self.episode_steps += 1
         if step.done:
@@ -178,11 +188,19 @@ class Learner(Node):
         """
         if self.previous is not None and step.terminated:
             previous_observation, previous_action = self.previous
-            self.buffer.add(previous_observation, previous_action, step.reward, previous_observation, True)
+            self.buffer.add(previous_observation, previous_action, step.reward * self.reward_scale,
+                            previous_observation, True)
             self.counters['env_steps'] += 1
             self.episode_steps += 1
         self.log.warn(f'episode {step.episode} ended ({step.reason}) without an observation at its last step')
         self._end_episode(step)
+
+    def _choose_reward_scale(self, task):
+        scale = self.reward_scale_parameter
+        if scale <= 0.0:
+            scale = float(self.spec.reward_scale(task)) if hasattr(self.spec, 'reward_scale') else 1.0
+        self.get_logger().info(f'rewards are stored times {scale:g} (task {task or "not reported"})')
+        return scale
 
     # --- between episodes ---
     def _end_episode(self, step):
@@ -196,7 +214,7 @@ class Learner(Node):
                 updates = min(updates, self.max_updates)
         record = {'episode': episode, 'return': step.episode_return, 'steps': self.episode_steps,
                   'reason': step.reason, 'terminated': step.terminated, 'warmup': episode < self.warmup_episodes,
-                  'env_steps': self.counters['env_steps'], 'updates': updates}
+                  'env_steps': self.counters['env_steps'], 'updates': updates, 'reward_scale': self.reward_scale}
         append_episode(self.run_dir, record)
         # The episode's transitions are safe on disk before training starts: a crash or Ctrl-C
         # during training loses at most those updates, never the practice.
