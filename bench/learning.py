@@ -72,12 +72,17 @@ def run_one(task, algo, seed, episodes, out_dir, extra_params, stop_at_threshold
     with open(out_dir / f'{task}-{algo}-s{seed}.log', 'a') as log:
         process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT)
         stopped_early = False
-        while process.poll() is None:
-            time.sleep(5.0)
-            if stop_at_threshold and minutes_to_threshold(read_records(run_dir), THRESHOLDS[task]) is not None:
-                process.send_signal(signal.SIGINT)     # the bringup stops the graph; the learner checkpoints
-                stopped_early = True
-                process.wait()
+        try:
+            while process.poll() is None:
+                time.sleep(5.0)
+                if stop_at_threshold and minutes_to_threshold(read_records(run_dir), THRESHOLDS[task]) is not None:
+                    process.send_signal(signal.SIGINT)     # the bringup stops the graph; the learner checkpoints
+                    stopped_early = True
+                    process.wait()
+        except KeyboardInterrupt:
+            process.send_signal(signal.SIGINT)     # Ctrl-C: stop the graph too (the run resumes next time)
+            process.wait()
+            raise
     wall = time.monotonic() - started
     records = read_records(run_dir)
     result = {'task': task, 'algorithm': algo, 'seed': seed, 'exit_code': process.returncode,
