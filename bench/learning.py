@@ -97,7 +97,15 @@ def run_one(task, algo, seed, episodes, out_dir, extra_params, stop_at_threshold
     return result
 
 
+def stop_on_signal(signum, frame):
+    raise KeyboardInterrupt(f'signal {signum}')
+
+
 def main():
+    # SIGINT and SIGTERM end the script and the graph it runs, also when it was started in the
+    # background (where SIGINT is ignored by default).
+    signal.signal(signal.SIGINT, stop_on_signal)
+    signal.signal(signal.SIGTERM, stop_on_signal)
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--tasks', nargs='+', default=['stand', 'turn', 'walk'])
     parser.add_argument('--algos', nargs='+', default=['redq', 'td3', 'sac'])
