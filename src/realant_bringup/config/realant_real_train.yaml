@@ -40,7 +40,7 @@ bringup:
     algorithm: redq
     observation_spec: realant_bringup.observation_spec:RealAntObservationSpec
     episodes: 60
-    warmup_episodes: 2
+    warmup_episodes: 10         # uniform random actions first (100 s of practice), as in the RealAnt experiments
     run_dir: runs/real
     hyperparameters: "{}"      # YAML mapping of settings for the chosen algorithm; defaults: REDQ UTD 20, TD3/SAC UTD 1
 

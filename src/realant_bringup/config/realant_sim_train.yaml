@@ -48,7 +48,7 @@ bringup:
     observation_spec: realant_bringup.observation_spec:RealAntObservationSpec
     observation_frames: 4
     episodes: 30
-    warmup_episodes: 2
+    warmup_episodes: 10         # uniform random actions first (100 s of practice), as in the RealAnt experiments
     seed: 0
     run_dir: runs/latest
     hyperparameters: "{}"      # YAML mapping of settings for the chosen algorithm; defaults: REDQ UTD 20, TD3/SAC UTD 1
