@@ -31,7 +31,7 @@ from tqdm import tqdm
 ROOT = Path(__file__).resolve().parents[1]
 GRAPH = ROOT / 'src/realant_bringup/config/realant_sim_train.yaml'
 # Return thresholds per 200-step episode (see docs/BENCHMARKS.md for what they mean physically).
-THRESHOLDS = {'stand': -0.002, 'turn': -150.0, 'walk': 5.0}
+THRESHOLDS = {'stand': -0.01, 'turn': -150.0, 'walk': 5.0}
 WINDOW = 3
 
 

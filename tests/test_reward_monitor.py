@@ -92,10 +92,12 @@ def test_time_limit_truncates_with_the_right_rewards(monitor):
     assert last.truncated and not last.terminated and last.reason == 'time_limit'
     assert last.episode_return == pytest.approx(10 * -(0.02 ** 2))
     assert not any(s.done for s in steps[:-1])
-    # Between episodes the monitor itself holds the robot at the neutral pose.
+    # Between episodes the monitor itself commands the neutral pose, then stand's crouched start pose.
     commands_before = len(fake.commands)
-    run_until(fake, lambda: len(fake.commands) > commands_before + 2, timeout=3)
-    np.testing.assert_allclose(fake.commands[-1], robot_spec.NEUTRAL_POSE)
+    run_until(fake, lambda: False, timeout=1.5)
+    after = fake.commands[commands_before:]
+    np.testing.assert_allclose(after[0], robot_spec.NEUTRAL_POSE)
+    np.testing.assert_allclose(after[-1], np.radians([0.0, 30.0] * 4))
     assert proc.poll() is None
 
 
@@ -141,13 +143,16 @@ def test_leaving_the_arena_truncates(monitor):
     assert last.reward == pytest.approx(-(0.10 - 0.12) ** 2)     # no penalty: the robot could have gone on
 
 
-def test_reset_sequence_neutral_then_optional_standup(rclpy_context, node_processes):
-    standup_deg = [0.0, 90.0] * 4
+@pytest.mark.parametrize('start_pose_deg', [None, [0.0, 90.0] * 4])
+def test_reset_sequence_neutral_then_the_start_pose(rclpy_context, node_processes, start_pose_deg):
+    """Stand starts crouched by default (tasks.TASK_START_POSES_DEG); a start_pose_deg parameter overrides it."""
+    parameters = ['-p', f'start_pose_deg:={start_pose_deg}'] if start_pose_deg else []
     fake, _ = start_monitor(rclpy_context, node_processes, '-p', 'reset_duration_s:=0.3',
-                            '-p', 'standup_duration_s:=0.3', '-p', f'standup_pose_deg:={standup_deg}')
+                            '-p', 'start_pose_duration_s:=0.3', *parameters)
+    standup_deg = start_pose_deg or [0.0, 30.0] * 4
     fake.request(0)
     assert run_until(fake, lambda: len(fake.episode(0)) >= 1)
-    # Before the first episode: the neutral pose, then the standup pose, then the episode.
+    # Before the first episode: the neutral pose, then the start pose, then the episode.
     poses = []
     for command in fake.commands:
         if not poses or not np.allclose(poses[-1], command):

@@ -31,8 +31,8 @@ bringup:
     task: stand
     max_steps: 200
     reset_duration_s: 2.0
-    # standup_pose_deg: [0.0, 90.0, 0.0, 90.0, 0.0, 90.0, 0.0, 90.0]   # optional pose after the neutral one
-    # standup_duration_s: 1.0
+    # start_pose_deg: [0.0, 90.0, 0.0, 90.0, 0.0, 90.0, 0.0, 90.0]   # e.g. a standup pose after the neutral one
+    # start_pose_duration_s: 1.0
     algorithm: redq
 
 /**/learner:

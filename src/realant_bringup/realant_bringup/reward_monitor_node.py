@@ -19,8 +19,10 @@ the step it arrives at, as the result of the action before it.
 The learner says when it is ready for an episode on `learner/next_episode`
 (std_msgs/Int64, transient local: the index it wants next, -1 while busy
 training). During a reset the monitor itself commands the servos to the
-neutral pose (the robot has no free reset) for `reset_duration_s`, then,
-with `standup_pose_deg` set, to that pose for `standup_duration_s`; with
+neutral pose (the robot has no free reset) for `reset_duration_s`, then to
+the task's start pose for `start_pose_duration_s` (`start_pose_deg`; stand
+starts crouched, see tasks.TASK_START_POSES_DEG, walk and turn from the
+neutral pose; on the real robot this is where a standup pose goes); with
 `reset_service` set (the simulator's, standing in for a human), a robot that
 flipped or left the arena is also put back. If poses stop arriving mid-episode, the episode
 ends ('tracking_lost') and the robot is held still instead of acting on
@@ -63,9 +65,10 @@ class RewardMonitor(Node):
                                described('charge a termination the worst reward of each step not run'))
         self.declare_parameter('pose_timeout_s', 0.5, described('no pose this long mid-episode: tracking lost'))
         self.declare_parameter('reset_duration_s', 1.0, described('servos held at neutral between episodes'))
-        self.declare_parameter('standup_pose_deg', [0.0], described(
-            "optional pose after the neutral one in a reset (8 angles, deg, JOINT_NAMES order; [0.0] = none)"))
-        self.declare_parameter('standup_duration_s', 1.0, described('how long the standup pose is held'))
+        self.declare_parameter('start_pose_deg', [0.0], described(
+            "pose an episode starts from, after the neutral one (8 angles, deg, JOINT_NAMES order; "
+            "[0.0] = the task's own: stand crouched, walk and turn none)"))
+        self.declare_parameter('start_pose_duration_s', 1.0, described('how long the start pose is held'))
         self.declare_parameter('reset_service', '', described("service putting the robot back ('' = none)"))
         self.declare_parameter('wait_for_learner', True, described('start episodes only when the learner asks'))
         self.declare_parameter('algorithm', '', described('recorded in episode_status for the logs'))
@@ -84,12 +87,14 @@ class RewardMonitor(Node):
         self.period_ns = int(1e9 / get('control_rate_hz'))
         self.pose_timeout_ns = int(get('pose_timeout_s') * 1e9)
         self.wait_for_learner = get('wait_for_learner')
-        standup = list(get('standup_pose_deg'))
+        start_pose = list(get('start_pose_deg'))
+        if len(start_pose) == 1:
+            start_pose = tasks.TASK_START_POSES_DEG.get(self.settings.task)
         # The reset sequence: (pose, seconds) commanded in turn before the next episode may start.
         self.reset_sequence = [(robot_spec.NEUTRAL_POSE, get('reset_duration_s'))]
-        if len(standup) > 1:
-            self.reset_sequence.append((robot_spec.validate_joint_vector(np.radians(standup), 'standup_pose_deg'),
-                                        get('standup_duration_s')))
+        if start_pose is not None:
+            self.reset_sequence.append((robot_spec.validate_joint_vector(np.radians(start_pose), 'start_pose_deg'),
+                                        get('start_pose_duration_s')))
         self.labels = {'task': self.settings.task, 'algorithm': get('algorithm'), 'seed': str(get('seed'))}
 
         reliable = QoSProfile(depth=50)
@@ -157,7 +162,7 @@ class RewardMonitor(Node):
                 self.get_logger().warn('no pose for too long: ending the episode and holding the robot still')
                 self._end_episode(self.get_clock().now().to_msg(), 0.0, terminated=True, reason='tracking_lost')
             return
-        # reset phase: each pose of the reset sequence in turn (neutral, then the optional standup),
+        # reset phase: each pose of the reset sequence in turn (neutral, then the start pose),
         # then start when the learner asks. (Commands stop after that: the servos hold, and a
         # lockstep simulator idles while the learner trains.)
         if self.reset_started_ns is None:

@@ -29,6 +29,13 @@ from graph_common import transforms as tf
 TASKS = ('stand', 'turn', 'walk')
 TERMINAL_REASONS = ('flipped', 'tracking_lost')   # the others ('left_arena', 'time_limit') truncate
 
+# Where an episode starts, after the reset's neutral pose (degrees, JOINT_NAMES order: hip, ankle per
+# leg). The stand-in's neutral pose (ankles at 65°, the middle of their range) already stands at
+# 0.118 m, which would leave stand nothing to learn but holding still; the real robot's servos at their
+# middle leave it low. So stand starts crouched, ankles at their 30° limit (torso at 0.083 m), and must
+# rise to 0.12 m. Walk and turn start from the neutral pose.
+TASK_START_POSES_DEG = {'stand': [0.0, 30.0] * 4}
+
 # What the learner multiplies each task's rewards by before it stores them (the rewards published
 # and the returns reported stay in the task's own units). Stand's rewards are tiny in m² (a random
 # policy averages -3e-5 per step, standing still -4e-6): at that size a fresh critic's own noise
