@@ -31,7 +31,7 @@ from tqdm import tqdm
 ROOT = Path(__file__).resolve().parents[1]
 GRAPH = ROOT / 'src/realant_bringup/config/realant_sim_train.yaml'
 # Return thresholds per 200-step episode (see docs/BENCHMARKS.md for what they mean physically).
-THRESHOLDS = {'stand': -0.01, 'turn': -150.0, 'walk': 5.0}
+THRESHOLDS = {'stand': -0.005, 'turn': -150.0, 'walk': 5.0}
 WINDOW = 3
 
 
@@ -54,6 +54,9 @@ def run_one(task, algo, seed, episodes, out_dir, extra_params, stop_at_threshold
     result_path = run_dir / 'result.json'
     if result_path.exists():
         result = json.loads(result_path.read_text())
+        # (Recomputed from the run's records, so a changed threshold applies to earlier runs too.)
+        result.update(minutes_to_threshold=minutes_to_threshold(read_records(run_dir), THRESHOLDS[task]),
+                      threshold=THRESHOLDS[task])
         if result.get('episodes_asked', 0) >= episodes or result.get('minutes_to_threshold') is not None:
             return result            # finished by an earlier call of the script
     if report_only:
