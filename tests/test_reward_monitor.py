@@ -10,6 +10,7 @@ from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile
 from std_msgs.msg import Float64MultiArray, Int64
+from std_srvs.srv import Trigger
 
 from conftest import spin_until
 from graph_common import episode_status
@@ -160,4 +161,22 @@ def test_reset_sequence_neutral_then_the_start_pose(rclpy_context, node_processe
     assert len(poses) == 2
     np.testing.assert_allclose(poses[0], robot_spec.NEUTRAL_POSE)
     np.testing.assert_allclose(poses[1], np.radians(standup_deg))
+    fake.node.destroy_node()
+
+
+def test_put_back_before_every_episode_calls_the_reset_service(rclpy_context, node_processes):
+    fake, _ = start_monitor(rclpy_context, node_processes, '-p', 'reset_service:=/sim/realant/reset',
+                            '-p', 'put_back_every_episode:=true', '-p', 'max_steps:=3')
+    calls = []
+
+    def reset(request, response):
+        calls.append(1)
+        response.success = True
+        return response
+    fake.node.create_service(Trigger, '/sim/realant/reset', reset)
+    fake.request(0)
+    assert run_until(fake, lambda: any(s.done for s in fake.episode(0)))
+    assert fake.episode(0)[-1].reason == 'time_limit'
+    fake.request(1)
+    assert run_until(fake, lambda: calls and fake.episode(1), timeout=10)    # a time limit, put back all the same
     fake.node.destroy_node()

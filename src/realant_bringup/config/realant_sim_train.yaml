@@ -39,6 +39,8 @@ bringup:
     max_tilt_deg: 45.0          # flipped (a termination) beyond this roll or pitch
     termination_penalty: true   # a termination is charged the worst step reward of each step not run
     reset_service: /sim/realant/reset   # the simulated human who puts a flipped robot back
+    put_back_every_episode: true        # ... and the robot back at the start before every episode (else it
+                                        # wanders to the edge of the camera's view and is lost there)
     algorithm: redq
     seed: 0
 

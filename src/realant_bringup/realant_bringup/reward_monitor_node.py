@@ -24,7 +24,9 @@ the task's start pose for `start_pose_duration_s` (`start_pose_deg`; stand
 starts crouched, see tasks.TASK_START_POSES_DEG, walk and turn from the
 neutral pose; on the real robot this is where a standup pose goes); with
 `reset_service` set (the simulator's, standing in for a human), a robot that
-flipped or left the arena is also put back. If poses stop arriving mid-episode, the episode
+flipped, left the arena or was lost to the camera is also put back (before
+every episode with `put_back_every_episode`, so each starts at the same
+place). If poses stop arriving mid-episode, the episode
 ends ('tracking_lost') and the robot is held still instead of acting on
 stale data.
 """
@@ -70,6 +72,8 @@ class RewardMonitor(Node):
             "[0.0] = the task's own: stand crouched, walk and turn none)"))
         self.declare_parameter('start_pose_duration_s', 1.0, described('how long the start pose is held'))
         self.declare_parameter('reset_service', '', described("service putting the robot back ('' = none)"))
+        self.declare_parameter('put_back_every_episode', False, described(
+            'call reset_service before every episode, not only after a flip, leaving the arena or lost tracking'))
         self.declare_parameter('wait_for_learner', True, described('start episodes only when the learner asks'))
         self.declare_parameter('algorithm', '', described('recorded in episode_status for the logs'))
         self.declare_parameter('seed', 0, described('recorded in episode_status for the logs'))
@@ -106,6 +110,7 @@ class RewardMonitor(Node):
         self.create_subscription(TwistStamped, 'twist', self._on_twist, reliable)
         self.create_subscription(Int64, 'learner/next_episode', self._on_learner, latched)
         self.reset_client = self.create_client(Trigger, get('reset_service')) if get('reset_service') else None
+        self.put_back_every_episode = get('put_back_every_episode')
         self.create_timer(1.0 / get('control_rate_hz'), self._tick)
 
         self.phase = 'reset'
@@ -197,7 +202,7 @@ class RewardMonitor(Node):
         self._publish_status(stamp, reward, terminated=terminated, truncated=not terminated, reason=reason)
         self.get_logger().info(f'episode {self.episode} {reason}: {self.step} steps, return {self.episode_return:.3f}')
         self.phase = 'reset'
-        self.needs_put_back = reason in ('flipped', 'left_arena', 'tracking_lost')
+        self.needs_put_back = self.put_back_every_episode or reason in ('flipped', 'left_arena', 'tracking_lost')
         self.command_pub.publish(joint_command_message(robot_spec.NEUTRAL_POSE))
         if not self.wait_for_learner:
             self.requested_episode = self.episode + 1
