@@ -58,6 +58,17 @@ def rclpy_context(ros_domain):
     try:
         yield context
     finally:
+        # Shutting a context down does not destroy its nodes, and a node left alive (a test that
+        # failed before its cleanup) would keep its DDS entities, latched data included, in this
+        # process, where a later test that gets the same domain would see them.
+        import gc
+        from rclpy.node import Node
+        for node in [obj for obj in gc.get_objects() if isinstance(obj, Node)]:
+            if node.context is context:
+                try:
+                    node.destroy_node()
+                except Exception:   # already destroyed
+                    pass
         context.try_shutdown()
 
 

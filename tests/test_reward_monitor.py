@@ -149,34 +149,38 @@ def test_reset_sequence_neutral_then_the_start_pose(rclpy_context, node_processe
     """Stand starts crouched by default (tasks.TASK_START_POSES_DEG); a start_pose_deg parameter overrides it."""
     parameters = ['-p', f'start_pose_deg:={start_pose_deg}'] if start_pose_deg else []
     fake, _ = start_monitor(rclpy_context, node_processes, '-p', 'reset_duration_s:=0.3',
-                            '-p', 'start_pose_duration_s:=0.3', *parameters)
-    standup_deg = start_pose_deg or [0.0, 30.0] * 4
+                            '-p', 'start_pose_duration_s:=0.3', '-p', 'max_steps:=3', *parameters)
+    expected_start = np.radians(start_pose_deg or [0.0, 30.0] * 4)
     fake.request(0)
-    assert run_until(fake, lambda: len(fake.episode(0)) >= 1)
-    # Before the first episode: the neutral pose, then the start pose, then the episode.
+    assert run_until(fake, lambda: any(s.done for s in fake.episode(0)))
+    # The reset after episode 0, until episode 1 starts: the neutral pose, then the start pose.
+    commands_before = len(fake.commands)
+    fake.request(1)
+    assert run_until(fake, lambda: len(fake.episode(1)) >= 1)
     poses = []
-    for command in fake.commands:
+    for command in fake.commands[commands_before:]:
         if not poses or not np.allclose(poses[-1], command):
             poses.append(command)
-    assert len(poses) == 2
+    assert len(poses) == 2, poses
     np.testing.assert_allclose(poses[0], robot_spec.NEUTRAL_POSE)
-    np.testing.assert_allclose(poses[1], np.radians(standup_deg))
-    fake.node.destroy_node()
+    np.testing.assert_allclose(poses[1], expected_start)
 
 
 def test_put_back_before_every_episode_calls_the_reset_service(rclpy_context, node_processes):
-    fake, _ = start_monitor(rclpy_context, node_processes, '-p', 'reset_service:=/sim/realant/reset',
-                            '-p', 'put_back_every_episode:=true', '-p', 'max_steps:=3')
+    # The service exists before the monitor starts, as the simulator's does.
     calls = []
 
     def reset(request, response):
         calls.append(1)
         response.success = True
         return response
-    fake.node.create_service(Trigger, '/sim/realant/reset', reset)
+    service_node = rclpy.create_node('fake_sim', context=rclpy_context)
+    service_node.create_service(Trigger, '/sim/realant/reset', reset)
+    fake, _ = start_monitor(rclpy_context, node_processes, '-p', 'reset_service:=/sim/realant/reset',
+                            '-p', 'put_back_every_episode:=true', '-p', 'max_steps:=3')
+    fake.executor.add_node(service_node)
     fake.request(0)
     assert run_until(fake, lambda: any(s.done for s in fake.episode(0)))
     assert fake.episode(0)[-1].reason == 'time_limit'
     fake.request(1)
     assert run_until(fake, lambda: calls and fake.episode(1), timeout=10)    # a time limit, put back all the same
-    fake.node.destroy_node()

@@ -173,6 +173,9 @@ class RewardMonitor(Node):
         if self.reset_started_ns is None:
             self.reset_started_ns = now
             if self.needs_put_back and self.reset_client is not None:
+                if not self.reset_client.service_is_ready():
+                    self.get_logger().warn(f'reset service {self.reset_client.srv_name} is not available: '
+                                           'the robot is not put back')
                 self.reset_client.call_async(Trigger.Request())
             self.needs_put_back = False
         elapsed_s, pose = (now - self.reset_started_ns) / 1e9, None
