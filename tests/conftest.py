@@ -63,7 +63,7 @@ def rclpy_context(ros_domain):
         # process, where a later test that gets the same domain would see them.
         import gc
         from rclpy.node import Node
-        for node in [obj for obj in gc.get_objects() if isinstance(obj, Node)]:
+        for node in [obj for obj in gc.get_objects() if issubclass(type(obj), Node)]:   # type(): no properties run
             if node.context is context:
                 try:
                     node.destroy_node()
