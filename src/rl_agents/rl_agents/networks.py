@@ -1,10 +1,10 @@
 """Neural network building blocks shared by TD3, SAC and REDQ.
 
 - `mlp`: a plain multilayer perceptron (ReLU between layers).
-- `DeterministicActor`: obs -> action in [-1, 1] through tanh (TD3).
-- `SquashedGaussianActor`: obs -> a ~ tanh(N(mu, sigma)) with its log-probability (SAC, REDQ).
+- `DeterministicActor`: obs -> action in [-1, 1] through tanh (TD3, REDQ).
+- `SquashedGaussianActor`: obs -> a ~ tanh(N(mu, sigma)) with its log-probability (SAC).
 - `CriticEnsemble`: N Q-functions Q_i(obs, action) evaluated as ONE batched computation.
-- `EntropyTemperature`: the learnable alpha of maximum-entropy RL (SAC, REDQ).
+- `EntropyTemperature`: the learnable alpha of maximum-entropy RL (SAC).
 
 Why a batched ensemble: REDQ keeps N=10 critics and updates all of them
 20 times per environment step. Ten small networks called one after the
