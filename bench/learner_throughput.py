@@ -92,13 +92,14 @@ class LoopREDQ:
                 loss.backward()
                 optimizer.step()
             if (self.num_updates + 1) % c.policy_delay == 0:
-                new_sa = torch.cat([b.obs, self.actor(b.obs)], -1)
+                preactivation = self.actor.preactivation(b.obs)
+                new_sa = torch.cat([b.obs, torch.tanh(preactivation)], -1)
                 for critic in self.critics:
                     critic.requires_grad_(False)
                 q_mean = torch.stack([critic(new_sa).squeeze(-1) for critic in self.critics]).mean(0)
                 for critic in self.critics:
                     critic.requires_grad_(True)
-                actor_loss = -q_mean.mean()
+                actor_loss = -q_mean.mean() + c.preactivation_penalty * preactivation.pow(2).mean()
                 self.actor_optimizer.zero_grad(set_to_none=True)
                 actor_loss.backward()
                 self.actor_optimizer.step()

@@ -28,6 +28,7 @@ from rl_agents import AGENTS, make_agent
 from rl_agents.checkpoint import load_latest, save_checkpoint, seed_everything
 from rl_agents.device import pick_device
 from rl_agents.networks import CriticEnsemble, SquashedGaussianActor
+from rl_agents.normalization import ObservationNormalizer
 from rl_agents.replay_buffer import ReplayBatch, ReplayBuffer
 from rl_agents.targets import bellman_target, polyak_update
 
@@ -160,6 +161,64 @@ def test_td3_target_terminated_vs_truncated(name):
     assert y[0] == pytest.approx(0.7, abs=1e-7)                        # terminal: no future
     assert y[1] == pytest.approx(0.7 + 0.99 * next_q[1].item(), rel=1e-6)   # truncated: bootstraps
     assert abs(next_q[1].item()) > 1e-3
+
+
+def test_observation_normalizer_standardises_and_clips():
+    normalizer = ObservationNormalizer(2, clip=5.0, eps=0.0)
+    obs = torch.tensor([[0.12, 3.0], [0.5, -40.0]])
+    assert torch.equal(normalizer(obs), obs)                # identity until fitted
+    data = np.array([[0.11, -2.0], [0.13, 2.0]] * 50)      # mean (0.12, 0), std (0.01, 2)
+    normalizer.fit(data)
+    assert normalizer(obs).numpy() == pytest.approx(np.array([[0.0, 1.5], [5.0, -5.0]]), abs=1e-5)
+    with pytest.raises(ValueError, match='3 values'):
+        ObservationNormalizer(3).fit(data)
+
+
+@pytest.mark.parametrize('name', sorted(AGENTS))
+def test_agent_fits_normaliser_on_first_update_and_saves_it(name):
+    agent = make_agent(name, 4, 2, TEST_CONFIGS[name], device='cpu')
+    buffer = ReplayBuffer(4, 2, 1000, seed=0)
+    _fill(buffer, 300, seed=1)
+    buffer.obs[:300] = buffer.obs[:300] * [1.0, 0.01, 100.0, 1.0] + [0.0, 0.12, 5.0, 0.0]
+    agent.update(buffer, 1)
+    assert bool(agent.obs_normalizer.fitted)
+    assert agent.obs_normalizer.mean.numpy() == pytest.approx(buffer.obs[:300].mean(axis=0), rel=1e-4, abs=1e-6)
+    assert agent.obs_normalizer.std.numpy() == pytest.approx(buffer.obs[:300].std(axis=0), rel=1e-4)
+    fitted_mean = agent.obs_normalizer.mean.clone()
+    _fill(buffer, 300, seed=2)                              # new data does not move frozen statistics
+    agent.update(buffer, 1)
+    assert torch.equal(agent.obs_normalizer.mean, fitted_mean)
+    restored = make_agent(name, 4, 2, TEST_CONFIGS[name], device='cpu')
+    restored.load_state_dict(agent.state_dict())
+    obs = buffer.obs[:5]
+    assert restored.act(obs, deterministic=True) == pytest.approx(agent.act(obs, deterministic=True))
+    off = make_agent(name, 4, 2, dict(TEST_CONFIGS[name], normalize_observations=False), device='cpu')
+    off.update(buffer, 1)
+    assert not bool(off.obs_normalizer.fitted)
+
+
+@pytest.mark.parametrize('penalty', [0.0, 0.01])
+def test_preactivation_penalty_frees_a_saturated_actor(penalty):
+    """A deterministic actor pushed to the corners of the action cube stays there without the
+    penalty (tanh's gradient vanishes) and comes back inside with it; the critic (frozen, no
+    preference between actions) cannot be what moves it."""
+    torch.manual_seed(0)
+    agent = make_agent('td3', 3, 2, dict(SMALL, preactivation_penalty=penalty), device='cpu')
+    with torch.no_grad():
+        agent.actor.net[-1].bias.fill_(6.0)                  # tanh(6) = 0.99998: saturated
+        agent.critic.layers[0].weight[:, 3:, :].zero_()      # Q independent of the action
+    obs = torch.randn(256, 3)
+    batch = ReplayBatch(obs, torch.zeros(256, 2), torch.zeros(256), obs, torch.zeros(256))
+    before = agent.actor(obs).abs().mean().item()
+    for _ in range(300):
+        metrics = agent._update_actor(batch)
+    after = agent.actor(obs).abs().mean().item()
+    assert before > 0.99
+    if penalty == 0.0:
+        assert after > 0.99
+    else:
+        assert after < 0.9
+        assert metrics['actor_preactivation_size'].item() < 6.0 ** 2
 
 
 @pytest.mark.parametrize('name', ['sac'])

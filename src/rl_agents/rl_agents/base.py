@@ -17,8 +17,10 @@ common interface, used by the learner node and the tests:
 Subclasses implement `_policy_action` (acting), `compute_critic_target`
 (the Bellman target y) and `_update_step` (one gradient step on one batch),
 and list in `_saved_attributes` the modules and optimizers that make up their
-state. The critic regression towards y is the same for all three
-algorithms and lives here (`_update_critics`).
+state. What all three share lives here: the critic regression towards y
+(`_update_critics`) and the observation normaliser (normalization.py), fitted
+on the buffer at the first update when the config's `normalize_observations`
+is set; the networks only ever see normalised observations.
 """
 import dataclasses
 
@@ -27,6 +29,7 @@ import torch
 import torch.nn.functional as F
 
 from rl_agents.device import pick_device
+from rl_agents.normalization import ObservationNormalizer
 from rl_agents.replay_buffer import ReplayBatch, ReplayBuffer
 
 
@@ -60,6 +63,7 @@ class OffPolicyAgent:
         self.config = config
         self.device = pick_device('auto' if device is None else str(device))   # 'auto', 'cpu', 'cuda', a torch.device
         self.num_updates = 0            # gradient steps taken since training began
+        self.obs_normalizer = ObservationNormalizer(self.obs_dim).to(self.device)
 
     @property
     def updates_per_env_step(self) -> int:
@@ -75,7 +79,7 @@ class OffPolicyAgent:
                              f'({self.obs_dim},) or (batch, {self.obs_dim})')
         if not np.all(np.isfinite(obs)):
             raise ValueError('observation contains NaN or infinity')
-        obs_t = torch.as_tensor(obs, device=self.device)
+        obs_t = self.obs_normalizer(torch.as_tensor(obs, device=self.device))
         with torch.no_grad():
             action = self._policy_action(obs_t.reshape(-1, self.obs_dim), deterministic)
         action = action.clamp(-1.0, 1.0).cpu().numpy()
@@ -87,9 +91,12 @@ class OffPolicyAgent:
     # --- learning ---------------------------------------------------------------------------------
     def update(self, buffer: ReplayBuffer, num_updates: int) -> dict:
         """Take `num_updates` gradient steps; return each metric averaged over the steps that produced it."""
+        if self.config.normalize_observations and not bool(self.obs_normalizer.fitted) and num_updates > 0:
+            self.obs_normalizer.fit(buffer.obs[:len(buffer)])
         totals, counts = {}, {}
         for _ in range(num_updates):
             batch = buffer.sample(self.config.batch_size, self.device)
+            batch = batch._replace(obs=self.obs_normalizer(batch.obs), next_obs=self.obs_normalizer(batch.next_obs))
             for key, value in self._update_step(batch).items():
                 # Summed as tensors: one device synchronisation at the end, not one per step.
                 totals[key] = totals.get(key, 0.0) + value.detach()
@@ -121,7 +128,7 @@ class OffPolicyAgent:
             'algorithm': self.name, 'obs_dim': self.obs_dim, 'action_dim': self.action_dim,
             'config': dataclasses.asdict(self.config), 'num_updates': self.num_updates,
         }
-        for attribute in self._saved_attributes:
+        for attribute in self._all_saved_attributes():
             state[attribute] = getattr(self, attribute).state_dict()
         return state
 
@@ -131,13 +138,16 @@ class OffPolicyAgent:
         if found != expected:
             raise ValueError(f'saved state is for (algorithm, obs_dim, action_dim) = {found}, '
                              f'this agent is {expected}')
-        missing = [attribute for attribute in self._saved_attributes if attribute not in state]
+        missing = [attribute for attribute in self._all_saved_attributes() if attribute not in state]
         if missing:
             raise ValueError(f'saved {self.name} state has no {", ".join(missing)}: it was written by '
                              f'another version of {self.name}; start a new run directory')
-        for attribute in self._saved_attributes:
+        for attribute in self._all_saved_attributes():
             getattr(self, attribute).load_state_dict(state[attribute])
         self.num_updates = int(state['num_updates'])
+
+    def _all_saved_attributes(self) -> tuple:
+        return ('obs_normalizer', *self._saved_attributes)
 
     @staticmethod
     def _set_requires_grad(module: torch.nn.Module, flag: bool) -> None:

@@ -40,14 +40,18 @@ def mlp(in_dim: int, hidden_sizes, out_dim: int) -> nn.Sequential:
 
 
 class DeterministicActor(nn.Module):
-    """mu(obs) = tanh(MLP(obs)): one action in [-1, 1]^action_dim per observation."""
+    """mu(obs) = tanh(u(obs)), u = MLP(obs): one action in [-1, 1]^action_dim per observation."""
 
     def __init__(self, obs_dim: int, action_dim: int, hidden_sizes=(256, 256)):
         super().__init__()
         self.net = mlp(obs_dim, hidden_sizes, action_dim)
 
+    def preactivation(self, obs: torch.Tensor) -> torch.Tensor:
+        """u(obs), the action before tanh (TD3's actor loss penalises its size)."""
+        return self.net(obs)
+
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(self.net(obs))
+        return torch.tanh(self.preactivation(obs))
 
 
 class SquashedGaussianActor(nn.Module):

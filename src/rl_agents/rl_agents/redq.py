@@ -4,8 +4,9 @@ REDQ lets an off-policy learner take many gradient steps per collected
 transition (the update-to-data ratio G, here 20) without its critics
 running away, which makes it very sample efficient: on the real RealAnt it
 learns to stand, turn and walk in under 10 minutes of practice. As in the
-RealAnt experiments it is built on TD3 (td3.py: deterministic actor,
-exploration noise, target policy smoothing), with three changes:
+RealAnt experiments it is built on TD3 (td3.py: deterministic actor and its
+pre-activation penalty, exploration noise, target policy smoothing), with
+three changes:
 
 1. an ensemble of N critics (N=10), all trained towards the same target;
 2. in-target minimisation over a random subset M of them (M=2, drawn anew

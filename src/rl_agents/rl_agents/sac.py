@@ -39,6 +39,7 @@ class SACConfig:
     batch_size: int = 256              # transitions per gradient step
     utd_ratio: int = 1                 # gradient steps per collected transition
     num_critics: int = 2               # critics in the ensemble (2: SAC's twin critics)
+    normalize_observations: bool = True  # standardise observations (normalization.py)
     initial_alpha: float = 1.0         # entropy temperature at the start
     autotune_alpha: bool = True        # learn alpha; False keeps initial_alpha fixed
     target_entropy: float | None = None  # entropy alpha aims for; None means -action_dim

@@ -11,6 +11,15 @@ a policy maximising a learned Q exploits:
    `policy_delay` critic updates, after the critics have caught up.
 
 Exploration adds Gaussian noise N(0, exploration_noise) to mu(s).
+
+One addition: the actor loss penalises the size of the action before tanh,
+    L_actor = -mean_B Q(s, mu(s)) + lambda mean_{B,j} u_j(s)^2,   mu(s) = tanh(u(s)).
+Without it, on RealAnt the actor ran into the corners of the action cube
+within the first training round and stayed there: where tanh saturates its
+gradient vanishes, so even a critic that later prefers the inside of the
+range cannot pull the actor back (docs/BENCHMARKS.md, "actor saturation").
+The penalty acts before tanh, where its gradient does not vanish; lambda =
+0.01 leaves actions inside about ±0.95 free to follow the critic.
 REDQ (redq.py) is built on this class, as in the RealAnt experiments.
 """
 import copy
@@ -34,10 +43,12 @@ class TD3Config:
     batch_size: int = 256              # transitions per gradient step
     utd_ratio: int = 1                 # gradient steps per collected transition
     num_critics: int = 2               # critics in the ensemble (2: TD3's twin critics)
+    normalize_observations: bool = True  # standardise observations (normalization.py)
     policy_delay: int = 2              # critic updates per actor / target update
     policy_noise: float = 0.2          # std of the target policy smoothing noise
     noise_clip: float = 0.5            # the smoothing noise is clipped to [-noise_clip, noise_clip]
     exploration_noise: float = 0.1     # std of the Gaussian noise added to actions when exploring
+    preactivation_penalty: float = 0.01  # lambda: weight of mean u_j^2, u the actor's pre-tanh output
 
 
 class TD3(OffPolicyAgent):
@@ -83,15 +94,18 @@ class TD3(OffPolicyAgent):
         return self.critic(obs, action)[0]
 
     def _update_actor(self, batch: ReplayBatch) -> dict:
-        # Actor loss: -mean_B Q(s, mu(s)). The critics are frozen: the gradient passes through
-        # them to the action but must only move the actor.
+        # Actor loss: -mean_B Q(s, mu(s)) + lambda mean_{B,j} u_j(s)^2, mu = tanh(u). The critics are
+        # frozen: the gradient passes through them to the action but must only move the actor.
         self._set_requires_grad(self.critic, False)
-        actor_loss = -self.policy_q(batch.obs, self.actor(batch.obs)).mean()
+        preactivation = self.actor.preactivation(batch.obs)
+        policy_q = self.policy_q(batch.obs, torch.tanh(preactivation)).mean()
+        preactivation_size = preactivation.pow(2).mean()
+        actor_loss = -policy_q + self.config.preactivation_penalty * preactivation_size
         self._set_requires_grad(self.critic, True)
         self.actor_optimizer.zero_grad(set_to_none=True)
         actor_loss.backward()
         self.actor_optimizer.step()
-        return {'actor_loss': actor_loss}
+        return {'actor_loss': actor_loss, 'actor_preactivation_size': preactivation_size.detach()}
 
     def _update_step(self, batch: ReplayBatch) -> dict:
         metrics = self._update_critics(batch)
