@@ -15,13 +15,18 @@ run: each (task, algorithm, seed) run keeps its directory under --out, a finishe
 reused by the next call, and an interrupted run resumes from its learner checkpoint. A run stops as
 soon as it reaches its threshold (--run-to-the-end to keep going), since the figure is the time to it.
 Runs go seed by seed, REDQ first, so an interrupted grid has the most comparable figures.
+With --jobs N, N runs go at once, each graph on its own ROS_DOMAIN_ID (from ROS_DOMAIN_ID, default 150,
+upwards); a graph takes about 1.5 cores while it acts, one core while it trains, so N = cores / 2.
 """
 import argparse
+import concurrent.futures
 import json
 import os
 import platform
 import signal
+import queue
 import subprocess
+import threading
 import time
 from pathlib import Path
 
@@ -33,6 +38,9 @@ GRAPH = ROOT / 'src/realant_bringup/config/realant_sim_train.yaml'
 # Return thresholds per 200-step episode (see docs/BENCHMARKS.md for what they mean physically).
 THRESHOLDS = {'stand': -0.005, 'turn': -150.0, 'walk': 5.0}
 WINDOW = 3
+RUNNING = set()                 # graphs running now, stopped together on Ctrl-C or SIGTERM
+RUNNING_LOCK = threading.Lock()
+STOPPING = threading.Event()    # set on Ctrl-C / SIGTERM: no run stopped then is recorded as finished
 
 
 def minutes_to_threshold(episodes, threshold, control_rate_hz=20.0):
@@ -49,7 +57,8 @@ def read_records(run_dir):
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
 
 
-def run_one(task, algo, seed, episodes, out_dir, extra_params, stop_at_threshold=True, report_only=False):
+def run_one(task, algo, seed, episodes, out_dir, extra_params, stop_at_threshold=True, report_only=False,
+            domain_id=None):
     run_dir = out_dir / f'{task}-{algo}-s{seed}'
     result_path = run_dir / 'result.json'
     if result_path.exists():
@@ -62,7 +71,7 @@ def run_one(task, algo, seed, episodes, out_dir, extra_params, stop_at_threshold
     if report_only:
         return {'task': task, 'algorithm': algo, 'seed': seed, 'not_run': True, 'minutes_to_threshold': None,
                 'episodes_done_so_far': len(read_records(run_dir))}
-    graph = out_dir / 'graph_without_logger.yaml'
+    graph = out_dir / f'graph_without_logger_{task}-{algo}-s{seed}.yaml'
     graph.write_text(GRAPH.read_text().replace(', "graph_common/episode_logger"]', ']').replace(
         'console: ["learner"]', 'console: []'))
     params = [f'reward_monitor:task:={task}', f'reward_monitor:algorithm:={algo}', f'learner:algorithm:={algo}',
@@ -71,9 +80,16 @@ def run_one(task, algo, seed, episodes, out_dir, extra_params, stop_at_threshold
     command = ['ros2run', 'graph_common', 'bringup', str(graph), '--log-dir', str(run_dir / 'logs')]
     for p in params:
         command += ['--param', p]
+    env = dict(os.environ)
+    if domain_id is not None:
+        env['ROS_DOMAIN_ID'] = str(domain_id)
+    if STOPPING.is_set():
+        raise KeyboardInterrupt('stopping')
     started = time.monotonic()
     with open(out_dir / f'{task}-{algo}-s{seed}.log', 'a') as log:
-        process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT)
+        process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env)
+        with RUNNING_LOCK:
+            RUNNING.add(process)
         stopped_early = False
         try:
             while process.poll() is None:
@@ -82,10 +98,11 @@ def run_one(task, algo, seed, episodes, out_dir, extra_params, stop_at_threshold
                     process.send_signal(signal.SIGINT)     # the bringup stops the graph; the learner checkpoints
                     stopped_early = True
                     process.wait()
-        except KeyboardInterrupt:
-            process.send_signal(signal.SIGINT)     # Ctrl-C: stop the graph too (the run resumes next time)
-            process.wait()
-            raise
+        finally:
+            with RUNNING_LOCK:
+                RUNNING.discard(process)
+        if STOPPING.is_set():
+            raise KeyboardInterrupt(f'{task}-{algo}-s{seed} was stopped')
     wall = time.monotonic() - started
     records = read_records(run_dir)
     result = {'task': task, 'algorithm': algo, 'seed': seed, 'exit_code': process.returncode,
@@ -104,6 +121,46 @@ def stop_on_signal(signum, frame):
     raise KeyboardInterrupt(f'signal {signum}')
 
 
+def stop_running_graphs():
+    """Ctrl-C or SIGTERM: stop every graph (each run resumes from its checkpoint next time)."""
+    STOPPING.set()
+    with RUNNING_LOCK:
+        processes = list(RUNNING)
+    for process in processes:
+        process.send_signal(signal.SIGINT)
+    for process in processes:
+        process.wait()
+
+
+def run_all(configs, args):
+    """Run the (task, algorithm, seed) configs, --jobs at a time; results in the configs' order."""
+    base_domain = int(os.environ.get('ROS_DOMAIN_ID', '150'))
+    free_domains = queue.Queue()
+    for slot in range(args.jobs):
+        free_domains.put(base_domain + slot)
+
+    def one(config):
+        domain_id = free_domains.get()
+        try:
+            return run_one(*config, args.episodes, args.out, args.param, not args.run_to_the_end, args.report,
+                           domain_id=domain_id)
+        finally:
+            free_domains.put(domain_id)
+
+    results = {}
+    with concurrent.futures.ThreadPoolExecutor(max_workers=args.jobs) as pool:
+        futures = {pool.submit(one, config): config for config in configs}
+        try:
+            for future in tqdm(concurrent.futures.as_completed(futures), total=len(futures), desc='runs', unit='run'):
+                results[futures[future]] = future.result()
+        except KeyboardInterrupt:
+            for future in futures:
+                future.cancel()
+            stop_running_graphs()
+            raise
+    return [results[config] for config in configs]
+
+
 def main():
     # SIGINT and SIGTERM end the script and the graph it runs, also when it was started in the
     # background (where SIGINT is ignored by default).
@@ -120,14 +177,19 @@ def main():
                         help='keep training after the threshold is reached (default: stop the run there)')
     parser.add_argument('--report', action='store_true',
                         help='run nothing: report the runs finished so far under --out (the others as not_run)')
+    parser.add_argument('--jobs', type=int, default=1,
+                        help='runs at once, each on its own ROS_DOMAIN_ID (about 2 cores per run)')
     args = parser.parse_args()
+    if args.jobs < 1:
+        parser.error('--jobs must be at least 1')
     args.out.mkdir(parents=True, exist_ok=True)
     os.environ.setdefault('ROS_DOMAIN_ID', '150')   # outside the tests' 1-101
-    runs = []
     configs = [(t, a, s) for s in args.seeds for a in args.algos for t in args.tasks]
-    for task, algo, seed in tqdm(configs, desc='runs', unit='run'):
-        runs.append(run_one(task, algo, seed, args.episodes, args.out, args.param, not args.run_to_the_end,
-                            args.report))
+    try:
+        runs = run_all(configs, args)
+    except KeyboardInterrupt as stop:
+        raise SystemExit(f'learning bench stopped ({stop}); the graphs are stopped and each run resumes '
+                         f'from its checkpoint on the next call') from None
     summary = {}
     for task in args.tasks:
         for algo in args.algos:
