@@ -18,7 +18,7 @@ RUN_ID ?= $(STARTED)-$(TASK)-$(ALGO)-s$(SEED)
 GRAPH ?= src/realant_bringup/config/realant_sim_train.yaml
 DEMO_SECONDS ?= 60
 
-.PHONY: setup build run demo test bench bench-learning clean
+.PHONY: setup build run demo test bench bench-learning bench-ablation clean
 
 setup: $(STAMP_BUILD)
 
@@ -56,8 +56,12 @@ bench: $(STAMP_BUILD)
 	$(WITH_ENV) python bench/learner_throughput.py
 	$(WITH_ENV) python bench/logger_throughput.py
 
+JOBS ?= 1
 bench-learning: $(STAMP_BUILD)
-	$(WITH_ENV) python bench/learning.py
+	$(WITH_ENV) python bench/learning.py --jobs $(JOBS)
+
+bench-ablation: $(STAMP_BUILD)
+	$(WITH_ENV) python bench/learner_ablation.py --seeds 0 1 --reference-poses
 
 clean:
 	rm -rf ws/build ws/install ws/log

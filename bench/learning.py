@@ -139,10 +139,16 @@ def run_all(configs, args):
     for slot in range(args.jobs):
         free_domains.put(base_domain + slot)
 
+    # Side by side, each learner gets its share of the cores: torch's default (a thread per core)
+    # in every graph makes their threads wait on each other.
+    params = list(args.param)
+    if args.jobs > 1 and not any(p.startswith('learner:torch_threads:=') for p in params):
+        params.append(f'learner:torch_threads:={max(1, (os.cpu_count() or 1) // args.jobs)}')
+
     def one(config):
         domain_id = free_domains.get()
         try:
-            return run_one(*config, args.episodes, args.out, args.param, not args.run_to_the_end, args.report,
+            return run_one(*config, args.episodes, args.out, params, not args.run_to_the_end, args.report,
                            domain_id=domain_id)
         finally:
             free_domains.put(domain_id)

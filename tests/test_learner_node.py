@@ -98,6 +98,10 @@ def test_learner_acts_each_step_and_closes_an_episode_that_lost_tracking(robot):
     assert (run_dir / 'learning_curve.png').exists() and list((run_dir / 'checkpoints').glob('ckpt_*'))
     # Stand's rewards are stored scaled by RealAnt's choice for the task (1000); returns stay in m².
     assert records[0]['reward_scale'] == 1000.0 and records[1]['return'] == pytest.approx(-0.03)
+    # How many of the episode's action values sat at the edge: what the buffer holds says it too.
+    with np.load(sorted((run_dir / 'checkpoints').glob('ckpt_*'))[0] / 'replay_buffer.npz') as first:
+        assert records[0]['saturated_action_fraction'] == pytest.approx(
+            float(np.mean(np.abs(first['actions'][:4]) > 0.95)), abs=1e-4)
     newest = sorted((run_dir / 'checkpoints').glob('ckpt_*'))[-1]
     with np.load(newest / 'replay_buffer.npz') as saved:
         assert saved['rewards'][:7] == pytest.approx([-10.0] * 7)

@@ -54,6 +54,7 @@ bringup:
     seed: 0
     run_dir: runs/latest
     hyperparameters: "{}"      # YAML mapping of settings for the chosen algorithm; defaults: REDQ UTD 20, TD3/SAC UTD 1
+    torch_threads: 0            # 0: one per core; with several graphs on one machine, cores / graphs
 
 /**/episode_logger:
   ros__parameters:

@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
+import torch
 import yaml
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -48,6 +49,11 @@ from rl_agents import make_agent
 from rl_agents.checkpoint import load_latest, save_checkpoint, seed_everything
 from rl_agents.learning_curve import append_episode, plot_learning_curve, read_episodes
 from rl_agents.replay_buffer import ReplayBuffer
+
+
+def saturated_fraction(actions, edge: float = 0.95) -> float:
+    """The fraction of action values beyond ±edge (0.0 for no actions)."""
+    return float(np.mean(np.abs(np.asarray(actions)) > edge)) if len(actions) else 0.0
 
 
 def load_class(path: str):
@@ -75,6 +81,9 @@ class Learner(Node):
         self.declare_parameter('reward_scale', 0.0, described(
             "rewards are stored times this (0 = the observation spec's choice for the task)"))
         self.declare_parameter('device', '', described("torch device ('' = CUDA when available, else CPU)"))
+        self.declare_parameter('torch_threads', 0, described(
+            'CPU threads for torch (0 = torch\'s default, one per core); graphs sharing a machine want '
+            'cores / graphs, or the threads of one wait on another\'s (20x slower seen on 2 cores)'))
         get = lambda name: self.get_parameter(name).value  # noqa: E731
 
         self.algorithm = get('algorithm')
@@ -89,6 +98,8 @@ class Learner(Node):
         self.log = ThrottledLog(self.get_logger())
         self.seed = get('seed')
         seed_everything(self.seed)
+        if get('torch_threads') > 0:
+            torch.set_num_threads(get('torch_threads'))
 
         self.spec = load_class(get('observation_spec'))(frames=get('observation_frames'))
         self.spec.attach(self)
@@ -119,6 +130,7 @@ class Learner(Node):
         self.pending = None             # (stamp_ns, EpisodeStep, wall deadline) waiting for its observation
         self.previous = None            # (observation, action) of the last step
         self.episode_steps = 0
+        self.episode_actions = []       # this episode's actions: how many sit at the edge of [-1, 1]
         self.skipped_steps = 0
         self.labels = {}                # task, algorithm, seed as the monitor reports them
         self.done = False
@@ -178,6 +190,7 @@ class Learner(Node):
             action = self.agent.act(observation)
         self.command_pub.publish(self.spec.command(action))
         self.previous = (observation, action)
+        self.episode_actions.append(action)
 
     def _end_without_observation(self, step):
         """The episode ended where nothing was observed (tracking lost): close it all the same.
@@ -214,7 +227,9 @@ class Learner(Node):
                 updates = min(updates, self.max_updates)
         record = {'episode': episode, 'return': step.episode_return, 'steps': self.episode_steps,
                   'reason': step.reason, 'terminated': step.terminated, 'warmup': episode < self.warmup_episodes,
-                  'env_steps': self.counters['env_steps'], 'updates': updates, 'reward_scale': self.reward_scale}
+                  'env_steps': self.counters['env_steps'], 'updates': updates, 'reward_scale': self.reward_scale,
+                  # A policy stuck in the corners of the action cube (uniform random actions: 0.05).
+                  'saturated_action_fraction': round(saturated_fraction(self.episode_actions), 4)}
         append_episode(self.run_dir, record)
         # The episode's transitions are safe on disk before training starts: a crash or Ctrl-C
         # during training loses at most those updates, never the practice.
@@ -230,7 +245,7 @@ class Learner(Node):
         self.progress.update(1)
         self.progress.set_postfix_str(f'return {step.episode_return:.3f} | steps {self.episode_steps} | '
                                       f'{updates / seconds if seconds else 0:.0f} updates/s', refresh=True)
-        self.previous, self.episode_steps = None, 0
+        self.previous, self.episode_steps, self.episode_actions = None, 0, []
         self.spec.reset()
         self._ask_for_episode()
 
@@ -251,6 +266,7 @@ class Learner(Node):
         self.tensorboard.add_scalar('episode/return', record['return'], steps)
         self.tensorboard.add_scalar('episode/length', record['steps'], steps)
         self.tensorboard.add_scalar('episode/practice_minutes', steps / self.control_rate / 60.0, steps)
+        self.tensorboard.add_scalar('episode/saturated_action_fraction', record['saturated_action_fraction'], steps)
         for key, value in metrics.items():
             self.tensorboard.add_scalar(f'train/{key}', value, steps)
         self.tensorboard.flush()
