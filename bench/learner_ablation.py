@@ -67,13 +67,29 @@ def ground_truth_frame(world: RealAntWorld) -> np.ndarray:
     return frame_vector(pose, twist, joints).astype(np.float32)
 
 
+def task_start_pose(task) -> np.ndarray:
+    return np.radians(tasks.TASK_START_POSES_DEG[task]) if task in tasks.TASK_START_POSES_DEG \
+        else robot_spec.NEUTRAL_POSE
+
+
+def start_episode(world: RealAntWorld, start_pose) -> GoalRamp:
+    """The monitor's reset sequence (neutral pose, then the task's start pose) and a fresh goal ramp
+    at the servo driver's step limit (0.3 rad per control period)."""
+    world.reset(joint_angles=robot_spec.NEUTRAL_POSE)
+    world.step(0.3)
+    world.reset(joint_angles=start_pose)
+    world.step(0.5)
+    ramp = GoalRamp(0.3, robot_spec.CONTROL_PERIOD_S)
+    ramp.start_at(start_pose)
+    return ramp
+
+
 def run(task, algo, variant, seed, episodes, latency_steps, frames=4):
     rng = np.random.default_rng(seed)
     torch.manual_seed(seed)
     world = RealAntWorld()
     settings = tasks.TaskSettings(task=task)
-    start_pose = np.radians(tasks.TASK_START_POSES_DEG[task]) if task in tasks.TASK_START_POSES_DEG \
-        else robot_spec.NEUTRAL_POSE
+    start_pose = task_start_pose(task)
     scale = tasks.LEARNING_REWARD_SCALE[task]
     obs_dim = frames * len(ground_truth_frame(world))
     agent = make_agent(algo, obs_dim, robot_spec.NUM_JOINTS, VARIANTS[variant], device='cpu')
@@ -81,12 +97,7 @@ def run(task, algo, variant, seed, episodes, latency_steps, frames=4):
     records = []
     try:
         for episode in range(episodes):
-            world.reset(joint_angles=robot_spec.NEUTRAL_POSE)
-            world.step(0.3)
-            world.reset(joint_angles=start_pose)
-            world.step(0.5)
-            ramp = GoalRamp(0.3, robot_spec.CONTROL_PERIOD_S)
-            ramp.start_at(start_pose)
+            ramp = start_episode(world, start_pose)
             seen = collections.deque([ground_truth_frame(world)] * (latency_steps + 1), maxlen=latency_steps + 1)
             stack = collections.deque([seen[0]] * frames, maxlen=frames)
             obs = np.concatenate(stack)
@@ -128,16 +139,11 @@ def constant_pose_returns(task, ankles_deg=(50, 60, 65, 70, 75, 80, 90, 100)):
     """Reference points: the return of holding one pose (hips 0°, all ankles at one angle) from the start."""
     world = RealAntWorld()
     settings = tasks.TaskSettings(task=task)
-    start_pose = np.radians(tasks.TASK_START_POSES_DEG.get(task, np.degrees(robot_spec.NEUTRAL_POSE)))
+    start_pose = task_start_pose(task)
     returns = {}
     try:
         for ankle in ankles_deg:
-            world.reset(joint_angles=robot_spec.NEUTRAL_POSE)
-            world.step(0.3)
-            world.reset(joint_angles=start_pose)
-            world.step(0.5)
-            ramp = GoalRamp(0.3, robot_spec.CONTROL_PERIOD_S)
-            ramp.start_at(start_pose)
+            ramp = start_episode(world, start_pose)
             target = np.radians([0.0, ankle] * robot_spec.NUM_LEGS)
             total = 0.0
             for _ in range(STEPS_PER_EPISODE):
