@@ -19,7 +19,9 @@ within the first training round and stayed there: where tanh saturates its
 gradient vanishes, so even a critic that later prefers the inside of the
 range cannot pull the actor back (docs/BENCHMARKS.md, "actor saturation").
 The penalty acts before tanh, where its gradient does not vanish; lambda =
-0.01 leaves actions inside about ±0.95 free to follow the critic.
+0.01 leaves actions inside about ±0.95 free to follow the critic. (On stand
+it stopped the saturation for REDQ in the graph and for TD3 on ground-truth
+observations, not for TD3 on the graph's noisier ones.)
 REDQ (redq.py) is built on this class, as in the RealAnt experiments.
 """
 import copy
