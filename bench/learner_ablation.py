@@ -84,7 +84,7 @@ def start_episode(world: RealAntWorld, start_pose) -> GoalRamp:
     return ramp
 
 
-def run(task, algo, variant, seed, episodes, latency_steps, frames=4):
+def run(task, algo, variant, seed, episodes, latency_steps, frames=4, height_noise_m=0.0, velocity_noise=0.0):
     rng = np.random.default_rng(seed)
     torch.manual_seed(seed)
     world = RealAntWorld()
@@ -92,13 +92,23 @@ def run(task, algo, variant, seed, episodes, latency_steps, frames=4):
     start_pose = task_start_pose(task)
     scale = tasks.LEARNING_REWARD_SCALE[task]
     obs_dim = frames * len(ground_truth_frame(world))
+
+    def observed_frame():
+        # Optionally the estimator's error, roughly: Gaussian noise on the torso height (which the
+        # reward then also sees) and on the linear and angular velocities.
+        frame = ground_truth_frame(world)
+        if height_noise_m or velocity_noise:
+            frame[3] += rng.normal(0.0, height_noise_m)
+            frame[0:3] += rng.normal(0.0, velocity_noise, 3)
+            frame[4:7] += rng.normal(0.0, velocity_noise, 3)
+        return frame
     agent = make_agent(algo, obs_dim, robot_spec.NUM_JOINTS, VARIANTS[variant], device='cpu')
     buffer = ReplayBuffer(obs_dim, robot_spec.NUM_JOINTS, 100_000, seed=seed)
     records = []
     try:
         for episode in range(episodes):
             ramp = start_episode(world, start_pose)
-            seen = collections.deque([ground_truth_frame(world)] * (latency_steps + 1), maxlen=latency_steps + 1)
+            seen = collections.deque([observed_frame()] * (latency_steps + 1), maxlen=latency_steps + 1)
             stack = collections.deque([seen[0]] * frames, maxlen=frames)
             obs = np.concatenate(stack)
             total, saturated, terminated = 0.0, [], False
@@ -108,10 +118,11 @@ def run(task, algo, variant, seed, episodes, latency_steps, frames=4):
                 saturated.append(float(np.mean(np.abs(action) > 0.95)))
                 world.set_joint_goals(ramp.move_towards(action_to_joint_targets(action), world.sim_time))
                 world.step(robot_spec.CONTROL_PERIOD_S)
-                seen.append(ground_truth_frame(world))    # the learner sees the oldest: latency
+                seen.append(observed_frame())             # the learner sees the oldest: latency
                 stack.appendleft(seen[0])
                 next_obs = np.concatenate(stack)
                 position, quaternion, linear, _ = world.torso_pose()
+                position = np.array([position[0], position[1], seen[-1][3]])   # the observed height
                 reward = tasks.reward(settings, position, quaternion, linear)
                 reason = tasks.end_reason(settings, position, quaternion)
                 terminated = reason in tasks.TERMINAL_REASONS
@@ -165,6 +176,10 @@ def main():
     parser.add_argument('--seeds', nargs='+', type=int, default=[0])
     parser.add_argument('--episodes', type=int, default=50)
     parser.add_argument('--observation-latency-s', type=float, default=0.1)
+    parser.add_argument('--height-noise-m', type=float, default=0.0,
+                        help='std of noise on the observed (and rewarded) torso height; the graph\'s estimator: ~0.0032')
+    parser.add_argument('--velocity-noise', type=float, default=0.0,
+                        help='std of noise on the observed linear (m/s) and angular (rad/s) velocities')
     parser.add_argument('--reference-poses', action='store_true',
                         help='also report the returns of holding constant poses (reference points)')
     args = parser.parse_args()
@@ -174,9 +189,11 @@ def main():
     results = []
     jobs = [(v, s) for s in args.seeds for v in args.variants]
     for variant, seed in tqdm(jobs, desc='runs', unit='run'):
-        results.append(run(args.task, args.algo, variant, seed, args.episodes, latency_steps))
+        results.append(run(args.task, args.algo, variant, seed, args.episodes, latency_steps,
+                           height_noise_m=args.height_noise_m, velocity_noise=args.velocity_noise))
     print(json.dumps({'bench': 'learner_ablation', 'task': args.task, 'algo': args.algo,
                       'episodes': args.episodes, 'observation_latency_s': args.observation_latency_s,
+                      'height_noise_m': args.height_noise_m, 'velocity_noise': args.velocity_noise,
                       'machine': f'{platform.machine()}, {torch.get_num_threads()} torch thread',
                       'date': time.strftime('%Y-%m-%d'), 'wall_s': round(time.time() - started),
                       'results': results,
