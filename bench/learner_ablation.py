@@ -37,6 +37,7 @@ from realant_bringup import robot_spec, tasks
 from realant_bringup.observation_spec import action_to_joint_targets, frame_vector
 from realant_bringup.servo_driver_node import GoalRamp
 from rl_agents import make_agent
+from rl_agents.learner_node import saturated_fraction
 from rl_agents.replay_buffer import ReplayBuffer
 from sim_bridge.realant_world import RealAntWorld
 
@@ -111,11 +112,11 @@ def run(task, algo, variant, seed, episodes, latency_steps, frames=4, height_noi
             seen = collections.deque([observed_frame()] * (latency_steps + 1), maxlen=latency_steps + 1)
             stack = collections.deque([seen[0]] * frames, maxlen=frames)
             obs = np.concatenate(stack)
-            total, saturated, terminated = 0.0, [], False
+            total, actions, terminated = 0.0, [], False
             for step in range(STEPS_PER_EPISODE):
                 action = (rng.uniform(-1, 1, robot_spec.NUM_JOINTS) if episode < WARMUP_EPISODES
                           else agent.act(obs))
-                saturated.append(float(np.mean(np.abs(action) > 0.95)))
+                actions.append(action)
                 world.set_joint_goals(ramp.move_towards(action_to_joint_targets(action), world.sim_time))
                 world.step(robot_spec.CONTROL_PERIOD_S)
                 seen.append(observed_frame())             # the learner sees the oldest: latency
@@ -135,7 +136,7 @@ def run(task, algo, variant, seed, episodes, latency_steps, frames=4, height_noi
                     break
             if episode >= WARMUP_EPISODES - 1:      # train between episodes, from the last warm-up on
                 agent.update(buffer, (step + 1) * agent.updates_per_env_step)
-            records.append({'return': total, 'flipped': terminated, 'saturated': float(np.mean(saturated))})
+            records.append({'return': total, 'flipped': terminated, 'saturated': saturated_fraction(actions)})
     finally:
         world.close()
     last = records[-LAST:]

@@ -23,8 +23,8 @@ import concurrent.futures
 import json
 import os
 import platform
-import signal
 import queue
+import signal
 import subprocess
 import threading
 import time
