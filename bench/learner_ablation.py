@@ -33,9 +33,11 @@ from geometry_msgs.msg import PoseStamped, TwistStamped
 from sensor_msgs.msg import JointState
 from tqdm import tqdm
 
+from graph_common import transforms
 from realant_bringup import robot_spec, tasks
-from realant_bringup.observation_spec import action_to_joint_targets, frame_vector
-from realant_bringup.servo_driver_node import GoalRamp
+from realant_bringup.goal_ramp import GoalRamp
+from realant_bringup.observation_spec import FRAME_SIZE, action_to_joint_targets, frame_vector
+from realant_bringup.pose_estimation import EstimatorSettings, PoseSmoother
 from rl_agents import make_agent
 from rl_agents.learner_node import saturated_fraction
 from rl_agents.replay_buffer import ReplayBuffer
@@ -52,9 +54,8 @@ WARMUP_EPISODES = 10
 LAST = 10
 
 
-def ground_truth_frame(world: RealAntWorld) -> np.ndarray:
-    """The observation spec's 29 values of this instant, from the simulator's ground truth."""
-    position, quaternion, linear, angular = world.torso_pose()
+def spec_frame(world: RealAntWorld, position, quaternion, linear, angular) -> np.ndarray:
+    """The observation spec's 29 values of this instant: the given torso state, the simulator's joints."""
     joint_position, joint_velocity, _ = world.joint_state()
     pose, twist, joints = PoseStamped(), TwistStamped(), JointState()
     (pose.pose.position.x, pose.pose.position.y, pose.pose.position.z) = map(float, position)
@@ -66,6 +67,35 @@ def ground_truth_frame(world: RealAntWorld) -> np.ndarray:
     joints.name = list(robot_spec.JOINT_NAMES)
     joints.position, joints.velocity = joint_position.tolist(), joint_velocity.tolist()
     return frame_vector(pose, twist, joints).astype(np.float32)
+
+
+class CameraModel:
+    """What aruco_pose would report, without rendering: the true torso pose plus Gaussian noise of the
+    estimator's size, through aruco_pose's own smoother and velocity estimate (PoseSmoother).
+
+    Its velocities are therefore slopes over the last 5 frames, like the graph's, not the simulator's
+    instantaneous ones (which, under random actions, are mostly servo vibration the camera cannot see).
+    """
+
+    def __init__(self, rng, position_noise_m, orientation_noise_rad):
+        self.rng = rng
+        self.position_noise_m = np.asarray(position_noise_m, dtype=np.float64)
+        self.orientation_noise_rad = float(orientation_noise_rad)
+        self.smoother = PoseSmoother(EstimatorSettings())
+
+    def reset(self):
+        self.smoother.reset()
+
+    def torso_state(self, world: RealAntWorld):
+        """(position, quaternion, linear velocity, angular velocity) as estimated, arena frame."""
+        position, quaternion, _, _ = world.torso_pose()
+        position = np.asarray(position) + self.rng.normal(0.0, 1.0, 3) * self.position_noise_m
+        rotation = transforms.quaternion_to_matrix(quaternion) @ transforms.rotvec_to_matrix(
+            self.rng.normal(0.0, self.orientation_noise_rad, 3))
+        estimate = self.smoother.add(world.sim_time, position, rotation)
+        linear = estimate.linear_velocity if estimate.linear_velocity is not None else np.zeros(3)
+        angular = estimate.angular_velocity if estimate.angular_velocity is not None else np.zeros(3)
+        return estimate.position, transforms.matrix_to_quaternion(estimate.rotation), linear, angular
 
 
 def task_start_pose(task) -> np.ndarray:
@@ -85,31 +115,42 @@ def start_episode(world: RealAntWorld, start_pose) -> GoalRamp:
     return ramp
 
 
-def run(task, algo, variant, seed, episodes, latency_steps, frames=4, height_noise_m=0.0, velocity_noise=0.0):
+def run(task, algo, variant, seed, episodes, latency_steps, frames=4, height_noise_m=0.0, velocity_noise=0.0,
+        camera=None, goal_ramp=True):
+    """One learning run. `camera`: None for ground truth, else (position noise (x, y, z) m, orientation
+    noise rad) for a CameraModel, whose estimate then also feeds the reward and the termination."""
     rng = np.random.default_rng(seed)
     torch.manual_seed(seed)
     world = RealAntWorld()
     settings = tasks.TaskSettings(task=task)
     start_pose = task_start_pose(task)
     scale = tasks.LEARNING_REWARD_SCALE[task]
-    obs_dim = frames * len(ground_truth_frame(world))
+    camera_model = CameraModel(np.random.default_rng(seed + 1000), *camera) if camera else None
 
-    def observed_frame():
+    def observed():
+        """(29-value frame, torso position, quaternion, linear velocity) as the learner and reward see them."""
+        if camera_model:
+            position, quaternion, linear, angular = camera_model.torso_state(world)
+            return spec_frame(world, position, quaternion, linear, angular), position, quaternion, linear
+        position, quaternion, linear, angular = world.torso_pose()
+        frame = spec_frame(world, position, quaternion, linear, angular)
         # Optionally the estimator's error, roughly: Gaussian noise on the torso height (which the
         # reward then also sees) and on the linear and angular velocities.
-        frame = ground_truth_frame(world)
         if height_noise_m or velocity_noise:
             frame[3] += rng.normal(0.0, height_noise_m)
             frame[0:3] += rng.normal(0.0, velocity_noise, 3)
             frame[4:7] += rng.normal(0.0, velocity_noise, 3)
-        return frame
+        return frame, np.array([position[0], position[1], frame[3]]), quaternion, linear
+    obs_dim = frames * FRAME_SIZE
     agent = make_agent(algo, obs_dim, robot_spec.NUM_JOINTS, VARIANTS[variant], device='cpu')
     buffer = ReplayBuffer(obs_dim, robot_spec.NUM_JOINTS, 100_000, seed=seed)
     records = []
     try:
         for episode in range(episodes):
             ramp = start_episode(world, start_pose)
-            seen = collections.deque([observed_frame()] * (latency_steps + 1), maxlen=latency_steps + 1)
+            if camera_model:
+                camera_model.reset()
+            seen = collections.deque([observed()[0]] * (latency_steps + 1), maxlen=latency_steps + 1)
             stack = collections.deque([seen[0]] * frames, maxlen=frames)
             obs = np.concatenate(stack)
             total, actions, terminated = 0.0, [], False
@@ -117,13 +158,13 @@ def run(task, algo, variant, seed, episodes, latency_steps, frames=4, height_noi
                 action = (rng.uniform(-1, 1, robot_spec.NUM_JOINTS) if episode < WARMUP_EPISODES
                           else agent.act(obs))
                 actions.append(action)
-                world.set_joint_goals(ramp.move_towards(action_to_joint_targets(action), world.sim_time))
+                target = action_to_joint_targets(action)
+                world.set_joint_goals(ramp.move_towards(target, world.sim_time) if goal_ramp else target)
                 world.step(robot_spec.CONTROL_PERIOD_S)
-                seen.append(observed_frame())             # the learner sees the oldest: latency
+                frame, position, quaternion, linear = observed()
+                seen.append(frame)             # the learner sees the oldest: latency
                 stack.appendleft(seen[0])
                 next_obs = np.concatenate(stack)
-                position, quaternion, linear, _ = world.torso_pose()
-                position = np.array([position[0], position[1], seen[-1][3]])   # the observed height
                 reward = tasks.reward(settings, position, quaternion, linear)
                 reason = tasks.end_reason(settings, position, quaternion)
                 terminated = reason in tasks.TERMINAL_REASONS
@@ -181,20 +222,35 @@ def main():
                         help='std of noise on the observed (and rewarded) torso height; the graph\'s estimator: ~0.0032')
     parser.add_argument('--velocity-noise', type=float, default=0.0,
                         help='std of noise on the observed linear (m/s) and angular (rad/s) velocities')
+    parser.add_argument('--camera-model', action='store_true',
+                        help='observe (and reward) through CameraModel: noisy true pose, aruco_pose\'s smoother '
+                             'and velocity estimate, instead of ground truth')
+    parser.add_argument('--position-noise-m', type=float, nargs=3, default=[0.0013, 0.0012, 0.0031],
+                        help='with --camera-model: std of the pose noise in x, y, z (default: measured, see '
+                             'docs/BENCHMARKS.md)')
+    parser.add_argument('--orientation-noise-rad', type=float, default=0.022,
+                        help='with --camera-model: std of the orientation noise per axis')
+    parser.add_argument('--no-goal-ramp', action='store_true',
+                        help='send the targets to the simulated servos directly, without the driver\'s step limit')
     parser.add_argument('--reference-poses', action='store_true',
                         help='also report the returns of holding constant poses (reference points)')
     args = parser.parse_args()
     torch.set_num_threads(1)
+    camera = (args.position_noise_m, args.orientation_noise_rad) if args.camera_model else None
     latency_steps = int(round(args.observation_latency_s / robot_spec.CONTROL_PERIOD_S))
     started = time.time()
     results = []
     jobs = [(v, s) for s in args.seeds for v in args.variants]
     for variant, seed in tqdm(jobs, desc='runs', unit='run'):
         results.append(run(args.task, args.algo, variant, seed, args.episodes, latency_steps,
-                           height_noise_m=args.height_noise_m, velocity_noise=args.velocity_noise))
+                           height_noise_m=args.height_noise_m, velocity_noise=args.velocity_noise,
+                           camera=camera, goal_ramp=not args.no_goal_ramp))
     print(json.dumps({'bench': 'learner_ablation', 'task': args.task, 'algo': args.algo,
                       'episodes': args.episodes, 'observation_latency_s': args.observation_latency_s,
                       'height_noise_m': args.height_noise_m, 'velocity_noise': args.velocity_noise,
+                      'camera_model': {'position_noise_m': args.position_noise_m,
+                                       'orientation_noise_rad': args.orientation_noise_rad} if camera else None,
+                      'goal_ramp': not args.no_goal_ramp,
                       'machine': f'{platform.machine()}, {torch.get_num_threads()} torch thread',
                       'date': time.strftime('%Y-%m-%d'), 'wall_s': round(time.time() - started),
                       'results': results,

@@ -156,8 +156,9 @@ def test_aruco_pose_rejects_bad_input_and_keeps_running(rclpy_context, node_proc
 
 
 def test_sim_rejects_bad_joint_commands_and_obeys_good_ones(rclpy_context, node_processes):
+    # A step limit of 0.05 rad per 50 ms period (1 rad/s), far below the servos' own 6 rad/s.
     proc = node_processes.start('sim_bridge', 'realant_sim', '-p', 'mode:=realtime', '-p', 'observation_latency_s:=0.0',
-                                namespace='/realant')
+                                '-p', 'max_step_rad:=0.05', namespace='/realant')
     node = rclpy.create_node('command_probe', context=rclpy_context)
     executor = SingleThreadedExecutor(context=rclpy_context)
     executor.add_node(node)
@@ -180,7 +181,14 @@ def test_sim_rejects_bad_joint_commands_and_obeys_good_ones(rclpy_context, node_
 
     good = robot_spec.NEUTRAL_POSE.copy()
     good[0] = 0.3
+    moving_from = len(states)
     command_pub.publish(Float64MultiArray(data=good.tolist()))
     assert spin_until(executor, lambda: abs(states[-1].position[0] - 0.3) < 0.01, timeout=10)
+    # The servo driver's step limit holds in the stand-in too: the hip never outran 1 rad/s.
+    moves = states[moving_from - 1:]
+    times = np.array([stamp_to_ns(s.header.stamp) * 1e-9 for s in moves])
+    hip = np.array([s.position[0] for s in moves])
+    assert times[-1] - times[0] >= 0.25, 'the 0.3 rad move was faster than the step limit allows'
+    assert np.max(np.abs(np.diff(hip)) / np.diff(times)) < 1.0 + 0.2
     assert proc.poll() is None
     node.destroy_node()

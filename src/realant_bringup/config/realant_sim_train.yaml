@@ -25,6 +25,7 @@ bringup:
     joint_position_noise_std: 0.002
     joint_velocity_noise_std: 0.02
     servo_deadband_units: 1.0
+    max_step_rad: 0.3           # the servo driver's per-step goal limit, which the real robot's commands meet
 
 /**/aruco_pose:
   ros__parameters:

@@ -232,7 +232,7 @@ class TorsoPoseEstimator:
         self.detector = BoardDetector([torso_board, floor_board], settings.threshold_windows)
         self.floor = StaticFloor(settings)
         self.T_board_torso = tf.make_transform(np.eye(3), settings.board_to_torso)
-        self.history = collections.deque(maxlen=max(settings.smoothing_window, settings.velocity_window))
+        self.smoother = PoseSmoother(settings)
         self.gate = OutlierGate(settings)
         self.frames = 0
         self.last_corners = {}   # board name -> its markers' corners in the last frame it was seen
@@ -292,11 +292,27 @@ class TorsoPoseEstimator:
             return FrameResult(status='rejected_' + reason, markers_seen=len(detections),
                                detail=f'torso at {np.round(position, 3).tolist()} rejected ({reason})')
         if self.gate.fresh_start:
-            self.history.clear()   # never smooth across a relock or a tracking gap
-        self.history.append((stamp, position, rotation))
-        return FrameResult(estimate=self._smoothed(), markers_seen=len(detections))
+            self.smoother.reset()   # never smooth across a relock or a tracking gap
+        return FrameResult(estimate=self.smoother.add(stamp, position, rotation), markers_seen=len(detections))
 
-    def _smoothed(self) -> PoseEstimate:
+
+class PoseSmoother:
+    """Step 6 of the pipeline: the smoothed pose and robust velocities from the last accepted poses.
+
+    A class of its own so that the camera's kind of velocity (a slope over the last `velocity_window`
+    frames, i.e. centred (window - 1) / 2 frames back) can be reproduced without images.
+    """
+
+    def __init__(self, settings: EstimatorSettings):
+        self.settings = settings
+        self.history = collections.deque(maxlen=max(settings.smoothing_window, settings.velocity_window))
+
+    def reset(self):
+        self.history.clear()
+
+    def add(self, stamp: float, position: np.ndarray, rotation: np.ndarray) -> PoseEstimate:
+        """Take one accepted pose (arena frame) and return the estimate at its stamp."""
+        self.history.append((stamp, position, rotation))
         s = self.settings
         samples = list(self.history)
         stamp, _, newest_rotation = samples[-1]

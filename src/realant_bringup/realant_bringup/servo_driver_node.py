@@ -68,6 +68,7 @@ from std_msgs.msg import Bool, Float64MultiArray, String
 
 from graph_common.parameters import described
 from realant_bringup import robot_spec
+from realant_bringup.goal_ramp import GoalRamp
 from realant_bringup.servo_backend import (LOAD_UNIT_FRACTION, SPEED_UNIT_RPM, BackendError,
                                            describe_error_bits)
 from realant_bringup.servo_dynamixel_backend import DynamixelBackend
@@ -148,33 +149,6 @@ def load_calibration(path) -> ServoCalibration:
     if len(set(ids)) != len(ids):
         raise ConfigError(f'servo calibration {path}: servo ids repeat: {ids}')
     return ServoCalibration(tuple(ids), np.array(signs, dtype=np.float64), np.array(angles))
-
-
-class GoalRamp:
-    """Servo goals that follow a target at no more than `max_step` rad per `period` s.
-
-    Each move is limited to max_step × (time since the previous move / period),
-    at most one max_step: a command arriving after a full period moves a whole
-    step at once, a burst of commands cannot add steps together.
-    """
-
-    def __init__(self, max_step: float, period: float):
-        self.max_step, self.period = max_step, period
-        self.goal = None          # rad; None: unknown (torque off or no feedback yet)
-        self.last_move = -math.inf
-
-    def start_at(self, position):
-        self.goal = np.array(position, dtype=np.float64)
-        self.last_move = -math.inf
-
-    def move_towards(self, target, now: float) -> np.ndarray:
-        allowed = self.max_step * min(1.0, (now - self.last_move) / self.period)
-        self.goal = self.goal + np.clip(np.asarray(target) - self.goal, -allowed, allowed)
-        self.last_move = now
-        return self.goal
-
-    def reached(self, target) -> bool:
-        return self.goal is not None and bool(np.all(np.abs(np.asarray(target) - self.goal) < 1e-9))
 
 
 class ServoDriver(Node):

@@ -16,6 +16,10 @@ Timing modes:
 - realtime: the simulation advances one control period per wall-clock
   period with whatever command arrived last, as the hardware does.
 
+Commands meet the servo driver's per-step change limit (`max_step_rad`,
+goal_ramp.py) as they do on the robot, where servo_driver sits between the
+learner and the servos.
+
 Observation latency (default 100 ms, as measured on the real robot) is
 modelled by holding each measurement back until the simulated clock has
 passed its stamp plus the latency; stamps stay at the measurement time.
@@ -40,6 +44,7 @@ from graph_common.parameters import described as _doc
 from graph_common.spinning import BackgroundSpinner, run_node
 from graph_common.throttled_log import ThrottledLog
 from realant_bringup import robot_spec
+from realant_bringup.goal_ramp import GoalRamp
 from sim_bridge.ax12_servo import AX12Parameters
 from sim_bridge.realant_world import CameraSettings, RealAntWorld, WorldSettings
 
@@ -63,6 +68,8 @@ class RealAntSim(Node):
         self.declare_parameter('image_noise_std', 0.0, _doc('grey levels of Gaussian noise added to each image'))
         self.declare_parameter('servo_deadband_units', 1.0, _doc('AX-12A compliance margin, position units'))
         self.declare_parameter('servo_torque_limit', 1.0, _doc('fraction of the 1.5 N·m stall torque'))
+        self.declare_parameter('max_step_rad', 0.3, _doc(
+            "largest change of any servo goal per control period (rad), as servo_driver's max_step_rad; 0 = none"))
         self.declare_parameter('physics_rate_hz', 1000.0, _doc('physics steps per simulated second'))
         self.declare_parameter('camera_width', 640, _doc('pixels'))
         self.declare_parameter('camera_height', 480, _doc('pixels'))
@@ -110,6 +117,11 @@ class RealAntSim(Node):
         self.create_service(Trigger, truth_ns + '/reset', self._on_reset)
 
         self._command = robot_spec.NEUTRAL_POSE.copy()
+        # The servo driver's step limit, which the real robot's commands pass through (goal_ramp.py).
+        max_step = get('max_step_rad')
+        self.ramp = GoalRamp(max_step, self.period) if max_step > 0 else None
+        if self.ramp:
+            self.ramp.start_at(robot_spec.NEUTRAL_POSE)   # where the world starts
         self._command_lock = threading.Lock()
         self._command_arrived = threading.Event()
         self._reset_requested = threading.Event()
@@ -147,8 +159,11 @@ class RealAntSim(Node):
             if self._reset_requested.is_set():
                 self._reset_requested.clear()
                 self.world.reset()
+                if self.ramp:
+                    self.ramp.start_at(robot_spec.NEUTRAL_POSE)   # where reset puts the joints
             with self._command_lock:
-                self.world.set_joint_goals(self._command)
+                command = np.clip(self._command, robot_spec.JOINT_LOWER, robot_spec.JOINT_UPPER)
+            self.world.set_joint_goals(self.ramp.move_towards(command, self.world.sim_time) if self.ramp else command)
             self.world.step(self.period)
             self.steps += 1
             self._measure_and_publish()
