@@ -28,6 +28,7 @@ import time
 
 import numpy as np
 import torch
+import yaml
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from sensor_msgs.msg import JointState
@@ -40,6 +41,7 @@ from realant_bringup.observation_spec import FRAME_SIZE, action_to_joint_targets
 from realant_bringup.pose_estimation import EstimatorSettings, PoseSmoother
 from rl_agents import make_agent
 from rl_agents.learner_node import saturated_fraction
+from rl_agents.n_step import NStepReturns
 from rl_agents.replay_buffer import ReplayBuffer
 from sim_bridge.realant_world import RealAntWorld
 
@@ -116,7 +118,7 @@ def start_episode(world: RealAntWorld, start_pose) -> GoalRamp:
 
 
 def run(task, algo, variant, seed, episodes, latency_steps, frames=4, height_noise_m=0.0, velocity_noise=0.0,
-        camera=None, goal_ramp=True):
+        camera=None, goal_ramp=True, delayed_reward=True, action_history=0, overrides=None, fixed_action=None):
     """One learning run. `camera`: None for ground truth, else (position noise (x, y, z) m, orientation
     noise rad) for a CameraModel, whose estimate then also feeds the reward and the termination."""
     rng = np.random.default_rng(seed)
@@ -141,8 +143,9 @@ def run(task, algo, variant, seed, episodes, latency_steps, frames=4, height_noi
             frame[0:3] += rng.normal(0.0, velocity_noise, 3)
             frame[4:7] += rng.normal(0.0, velocity_noise, 3)
         return frame, np.array([position[0], position[1], frame[3]]), quaternion, linear
-    obs_dim = frames * FRAME_SIZE
-    agent = make_agent(algo, obs_dim, robot_spec.NUM_JOINTS, VARIANTS[variant], device='cpu')
+    obs_dim = frames * FRAME_SIZE + action_history * robot_spec.NUM_JOINTS
+    agent = make_agent(algo, obs_dim, robot_spec.NUM_JOINTS, {**VARIANTS[variant], **(overrides or {})}, device='cpu')
+    returns = NStepReturns(agent.config.n_step, agent.config.gamma)
     buffer = ReplayBuffer(obs_dim, robot_spec.NUM_JOINTS, 100_000, seed=seed)
     records = []
     try:
@@ -150,32 +153,44 @@ def run(task, algo, variant, seed, episodes, latency_steps, frames=4, height_noi
             ramp = start_episode(world, start_pose)
             if camera_model:
                 camera_model.reset()
-            seen = collections.deque([observed()[0]] * (latency_steps + 1), maxlen=latency_steps + 1)
-            stack = collections.deque([seen[0]] * frames, maxlen=frames)
-            obs = np.concatenate(stack)
+            seen = collections.deque([observed()] * (latency_steps + 1), maxlen=latency_steps + 1)
+            stack = collections.deque([seen[0][0]] * frames, maxlen=frames)
+            past_actions = collections.deque([np.zeros(robot_spec.NUM_JOINTS)] * action_history,
+                                             maxlen=action_history)
+            obs = np.concatenate([*stack, *past_actions]).astype(np.float32)
             total, actions, terminated = 0.0, [], False
             for step in range(STEPS_PER_EPISODE):
-                action = (rng.uniform(-1, 1, robot_spec.NUM_JOINTS) if episode < WARMUP_EPISODES
-                          else agent.act(obs))
+                if fixed_action is not None:      # a reference point: one pose held, nothing learned
+                    action = fixed_action
+                elif episode < WARMUP_EPISODES:
+                    action = rng.uniform(-1, 1, robot_spec.NUM_JOINTS)
+                else:
+                    action = agent.act(obs)
                 actions.append(action)
                 target = action_to_joint_targets(action)
                 world.set_joint_goals(ramp.move_towards(target, world.sim_time) if goal_ramp else target)
                 world.step(robot_spec.CONTROL_PERIOD_S)
-                frame, position, quaternion, linear = observed()
-                seen.append(frame)             # the learner sees the oldest: latency
-                stack.appendleft(seen[0])
-                next_obs = np.concatenate(stack)
+                seen.append(observed())        # the learner sees the oldest: latency
+                stack.appendleft(seen[0][0])
+                past_actions.appendleft(action)
+                next_obs = np.concatenate([*stack, *past_actions]).astype(np.float32)
+                # The graph's monitor rewards what it sees, i.e. the pose one latency old.
+                _, position, quaternion, linear = seen[0] if delayed_reward else seen[-1]
                 reward = tasks.reward(settings, position, quaternion, linear)
                 reason = tasks.end_reason(settings, position, quaternion)
                 terminated = reason in tasks.TERMINAL_REASONS
                 if terminated:
                     reward += tasks.termination_reward(settings, STEPS_PER_EPISODE - step - 1)
                 total += reward
-                buffer.add(obs, action, reward * scale, next_obs, terminated)
+                transitions = returns.add(obs, action, reward * scale, next_obs, terminated)
+                if (reason or step == STEPS_PER_EPISODE - 1) and not terminated:
+                    transitions += returns.truncate(next_obs)
+                for transition in transitions:
+                    buffer.add(*transition)
                 obs = next_obs
                 if reason:
                     break
-            if episode >= WARMUP_EPISODES - 1:      # train between episodes, from the last warm-up on
+            if episode >= WARMUP_EPISODES - 1 and fixed_action is None:   # train between episodes
                 agent.update(buffer, (step + 1) * agent.updates_per_env_step)
             records.append({'return': total, 'flipped': terminated, 'saturated': saturated_fraction(actions)})
     finally:
@@ -188,25 +203,18 @@ def run(task, algo, variant, seed, episodes, latency_steps, frames=4, height_noi
             'returns': [round(r['return'], 5) for r in records]}
 
 
-def constant_pose_returns(task, ankles_deg=(50, 60, 65, 70, 75, 80, 90, 100)):
-    """Reference points: the return of holding one pose (hips 0°, all ankles at one angle) from the start."""
-    world = RealAntWorld()
-    settings = tasks.TaskSettings(task=task)
-    start_pose = task_start_pose(task)
+def constant_pose_returns(task, latency_steps, camera=None, delayed_reward=True, goal_ramp=True, episodes=3,
+                          ankles_deg=(50, 60, 65, 70, 75, 80, 90, 100)):
+    """Reference points: the mean return of holding one pose (hips 0°, all ankles at one angle) from the
+    start, seen the way the learner's runs see it (camera model, reward timing, goal ramp)."""
+    middle = (robot_spec.JOINT_UPPER + robot_spec.JOINT_LOWER) / 2.0
+    half_range = (robot_spec.JOINT_UPPER - robot_spec.JOINT_LOWER) / 2.0
     returns = {}
-    try:
-        for ankle in ankles_deg:
-            ramp = start_episode(world, start_pose)
-            target = np.radians([0.0, ankle] * robot_spec.NUM_LEGS)
-            total = 0.0
-            for _ in range(STEPS_PER_EPISODE):
-                world.set_joint_goals(ramp.move_towards(target, world.sim_time))
-                world.step(robot_spec.CONTROL_PERIOD_S)
-                position, quaternion, linear, _ = world.torso_pose()
-                total += tasks.reward(settings, position, quaternion, linear)
-            returns[f'ankles_{ankle}deg'] = round(total, 5)
-    finally:
-        world.close()
+    for ankle in ankles_deg:
+        action = (np.radians([0.0, ankle] * robot_spec.NUM_LEGS) - middle) / half_range
+        result = run(task, 'td3', 'defaults', 0, episodes, latency_steps, camera=camera, goal_ramp=goal_ramp,
+                     delayed_reward=delayed_reward, fixed_action=action)
+        returns[f'ankles_{ankle}deg'] = round(float(np.mean(result['returns'])), 5)
     return returns
 
 
@@ -232,10 +240,18 @@ def main():
                         help='with --camera-model: std of the orientation noise per axis')
     parser.add_argument('--no-goal-ramp', action='store_true',
                         help='send the targets to the simulated servos directly, without the driver\'s step limit')
+    parser.add_argument('--immediate-reward', action='store_true',
+                        help='reward the newest state instead of the one the learner sees (latency-free reward; '
+                             'the graph\'s monitor sees the delayed pose)')
+    parser.add_argument('--action-history', type=int, default=0,
+                        help='append the last N actions to the observation (those the delayed pose cannot show yet)')
+    parser.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
+                        help='an agent setting for every variant (e.g. utd_ratio=5; the value is read as YAML)')
     parser.add_argument('--reference-poses', action='store_true',
                         help='also report the returns of holding constant poses (reference points)')
     args = parser.parse_args()
     torch.set_num_threads(1)
+    overrides = {name: yaml.safe_load(value) for name, value in (item.split('=', 1) for item in args.set)}
     camera = (args.position_noise_m, args.orientation_noise_rad) if args.camera_model else None
     latency_steps = int(round(args.observation_latency_s / robot_spec.CONTROL_PERIOD_S))
     started = time.time()
@@ -244,17 +260,22 @@ def main():
     for variant, seed in tqdm(jobs, desc='runs', unit='run'):
         results.append(run(args.task, args.algo, variant, seed, args.episodes, latency_steps,
                            height_noise_m=args.height_noise_m, velocity_noise=args.velocity_noise,
-                           camera=camera, goal_ramp=not args.no_goal_ramp))
+                           camera=camera, goal_ramp=not args.no_goal_ramp,
+                           delayed_reward=not args.immediate_reward, action_history=args.action_history,
+                           overrides=overrides))
     print(json.dumps({'bench': 'learner_ablation', 'task': args.task, 'algo': args.algo,
                       'episodes': args.episodes, 'observation_latency_s': args.observation_latency_s,
                       'height_noise_m': args.height_noise_m, 'velocity_noise': args.velocity_noise,
                       'camera_model': {'position_noise_m': args.position_noise_m,
                                        'orientation_noise_rad': args.orientation_noise_rad} if camera else None,
-                      'goal_ramp': not args.no_goal_ramp,
+                      'goal_ramp': not args.no_goal_ramp, 'delayed_reward': not args.immediate_reward,
+                      'action_history': args.action_history, 'overrides': overrides,
                       'machine': f'{platform.machine()}, {torch.get_num_threads()} torch thread',
                       'date': time.strftime('%Y-%m-%d'), 'wall_s': round(time.time() - started),
                       'results': results,
-                      'constant_pose_returns': constant_pose_returns(args.task) if args.reference_poses else None}))
+                      'constant_pose_returns': constant_pose_returns(
+                          args.task, latency_steps, camera, not args.immediate_reward, not args.no_goal_ramp)
+                      if args.reference_poses else None}))
 
 
 if __name__ == '__main__':

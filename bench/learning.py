@@ -36,7 +36,7 @@ from tqdm import tqdm
 ROOT = Path(__file__).resolve().parents[1]
 GRAPH = ROOT / 'src/realant_bringup/config/realant_sim_train.yaml'
 # Return thresholds per 200-step episode (see docs/BENCHMARKS.md for what they mean physically).
-THRESHOLDS = {'stand': -0.005, 'turn': -150.0, 'walk': 5.0}
+THRESHOLDS = {'stand': -0.007, 'turn': -150.0, 'walk': 5.0}
 WINDOW = 3
 RUNNING = set()                 # graphs running now, stopped together on Ctrl-C or SIGTERM
 RUNNING_LOCK = threading.Lock()

@@ -56,19 +56,26 @@ class ScriptedRobot:
         self.status_pub.publish(message.to_message(stamp))
 
 
-@pytest.fixture
-def robot(rclpy_context, node_processes, tmp_path):
+def start_learner(rclpy_context, node_processes, run_dir, *parameters, hyperparameters=''):
+    """A TD3 learner process (tiny networks, 2 episodes, 1 of them warm-up) and a scripted robot for it."""
     proc = node_processes.start(
         'rl_agents', 'learner', '-p', 'algorithm:=td3', '-p', 'episodes:=2', '-p', 'warmup_episodes:=1',
-        '-p', f'run_dir:={tmp_path / "run"}', '-p', 'max_updates_per_episode:=5',
-        '-p', 'hyperparameters:="{hidden_sizes: [16, 16], batch_size: 2}"', namespace='/realant')
+        '-p', f'run_dir:={run_dir}', '-p', 'max_updates_per_episode:=5',
+        '-p', f'hyperparameters:="{{hidden_sizes: [16, 16], batch_size: 2{hyperparameters}}}"', *parameters,
+        namespace='/realant')
     node = rclpy.create_node('scripted_robot', context=rclpy_context)
     executor = SingleThreadedExecutor(context=rclpy_context)
     executor.add_node(node)
     scripted = ScriptedRobot(node, executor)
     assert scripted.wait(lambda: scripted.requests and scripted.requests[-1] == 0, timeout=60), proc.log_path.read_text()
+    return scripted, proc
+
+
+@pytest.fixture
+def robot(rclpy_context, node_processes, tmp_path):
+    scripted, proc = start_learner(rclpy_context, node_processes, tmp_path / 'run')
     yield scripted, proc, tmp_path / 'run'
-    node.destroy_node()
+    scripted.node.destroy_node()
 
 
 def test_learner_acts_each_step_and_closes_an_episode_that_lost_tracking(robot):
@@ -105,3 +112,33 @@ def test_learner_acts_each_step_and_closes_an_episode_that_lost_tracking(robot):
     newest = sorted((run_dir / 'checkpoints').glob('ckpt_*'))[-1]
     with np.load(newest / 'replay_buffer.npz') as saved:
         assert saved['rewards'][:7] == pytest.approx([-10.0] * 7)
+
+
+def test_action_history_and_n_step_returns_shape_what_is_stored(rclpy_context, node_processes, tmp_path):
+    scripted, proc = start_learner(rclpy_context, node_processes, tmp_path / 'run', '-p', 'action_history:=2',
+                                   hyperparameters=', n_step: 2')
+    for k in range(5):
+        scripted.step(0, k, scripted.observe())
+        assert scripted.wait(lambda: len(scripted.commands) == k + 1, timeout=5), f'no command for step {k}'
+    scripted.step(0, 5, scripted.observe(), truncated=True, reason='time_limit')
+    assert scripted.wait(lambda: scripted.requests[-1] == 1, timeout=30), proc.log_path.read_text()
+    with np.load(sorted((tmp_path / 'run' / 'checkpoints').glob('ckpt_*'))[0] / 'replay_buffer.npz') as saved:
+        obs, actions, next_obs = saved['obs'], saved['actions'], saved['next_obs']
+        rewards, steps, terminated = saved['rewards'], saved['steps'], saved['terminated']
+    assert obs.shape == (5, 29 * 4 + 2 * 8)
+    # Transition k was acted on with actions k-1 and k-2 appended (zeros before the episode's first).
+    zeros = np.zeros(8)
+    for k in range(5):
+        assert obs[k, -16:-8] == pytest.approx(actions[k - 1] if k >= 1 else zeros, abs=1e-6)
+        assert obs[k, -8:] == pytest.approx(actions[k - 2] if k >= 2 else zeros, abs=1e-6)
+    # Two-step returns (stand's rewards stored ×1000): -10 - 0.99·10, bootstrapping two steps on, where
+    # action k+1 is the newest appended; the truncation leaves the last one a one-step transition.
+    assert rewards == pytest.approx([-19.9] * 4 + [-10.0]) and list(steps) == [2, 2, 2, 2, 1]
+    assert not terminated.any()
+    for k in range(4):
+        assert next_obs[k, -16:-8] == pytest.approx(actions[k + 1], abs=1e-6)
+    # The actions stored are the ones commanded.
+    commanded = np.array(scripted.commands[:5])
+    lower, upper = robot_spec.JOINT_LOWER, robot_spec.JOINT_UPPER
+    assert commanded == pytest.approx((lower + upper) / 2 + actions * (upper - lower) / 2, abs=1e-5)
+    scripted.node.destroy_node()

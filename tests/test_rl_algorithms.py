@@ -28,6 +28,7 @@ from rl_agents import AGENTS, make_agent
 from rl_agents.checkpoint import load_latest, save_checkpoint, seed_everything
 from rl_agents.device import pick_device
 from rl_agents.networks import CriticEnsemble, SquashedGaussianActor
+from rl_agents.n_step import NStepReturns
 from rl_agents.normalization import ObservationNormalizer
 from rl_agents.replay_buffer import ReplayBatch, ReplayBuffer
 from rl_agents.targets import bellman_target, polyak_update
@@ -133,6 +134,36 @@ def test_bellman_target_bootstraps_only_without_termination():
     terminated = torch.tensor([1.0, 0.0])
     next_value = torch.tensor([5.0, 5.0])
     assert torch.equal(bellman_target(rewards, terminated, next_value, 0.9), torch.tensor([1.0, 1.0 + 0.9 * 5.0]))
+
+
+def test_bellman_target_discounts_an_n_step_bootstrap_by_gamma_to_the_m():
+    rewards, terminated, next_value = torch.tensor([1.0, 1.0, 1.0]), torch.tensor([0.0, 0.0, 1.0]), torch.tensor([5.0] * 3)
+    y = bellman_target(rewards, terminated, next_value, 0.9, steps=torch.tensor([1.0, 3.0, 3.0]))
+    assert y == pytest.approx(torch.tensor([1.0 + 0.9 * 5.0, 1.0 + 0.9 ** 3 * 5.0, 1.0]))
+
+
+def test_n_step_returns_sum_discounted_rewards_and_close_every_window_at_the_end():
+    returns = NStepReturns(3, 0.5)
+    obs = [np.full(2, float(k)) for k in range(8)]    # s_k = [k, k]
+    emitted = []
+    for k in range(4):                                 # rewards 1, 2, 3, 4
+        emitted += returns.add(obs[k], np.array([k]), k + 1.0, obs[k + 1], False)
+    # After 4 steps, windows starting at s_0 and s_1 are complete: 1 + 0.5·2 + 0.25·3, 2 + 0.5·3 + 0.25·4.
+    assert [(t.obs[0], t.reward, t.next_obs[0], t.steps, t.terminated) for t in emitted] == [
+        (0.0, 2.75, 3.0, 3, False), (1.0, 4.5, 4.0, 3, False)]
+    # A truncation: the open windows (s_2, s_3) bootstrap from the last state with fewer steps.
+    tail = returns.truncate(obs[4])
+    assert [(t.obs[0], t.reward, t.next_obs[0], t.steps, t.terminated) for t in tail] == [
+        (2.0, 3.0 + 0.5 * 4.0, 4.0, 2, False), (3.0, 4.0, 4.0, 1, False)]
+    # A termination closes every open window, none of them bootstrapping.
+    returns.add(obs[0], np.array([0]), 1.0, obs[1], False)
+    last = returns.add(obs[1], np.array([1]), -10.0, obs[2], True)
+    assert [(t.obs[0], t.reward, t.steps, t.terminated) for t in last] == [(0.0, 1.0 - 5.0, 2, True), (1.0, -10.0, 1, True)]
+    # n = 1 passes transitions through unchanged.
+    single = NStepReturns(1, 0.99).add(obs[0], np.array([0]), 7.0, obs[1], False)
+    assert [(t.reward, t.steps) for t in single] == [(7.0, 1)]
+    with pytest.raises(ValueError, match='at least 1'):
+        NStepReturns(0, 0.99)
 
 
 def _twin_batch(obs_dim=3, action_dim=2):
@@ -362,6 +393,19 @@ def test_replay_buffer_ring_and_round_trip(tmp_path):
 
     with pytest.raises(ValueError, match='capacity'):
         ReplayBuffer(3, 2, capacity=60).load(tmp_path / 'buffer.npz')
+    # The number of rewards each transition sums travels with it; a file from before it existed
+    # loads as one-step transitions.
+    buffer.add([0, 0, 0], [0, 0], 1.0, [0, 0, 0], False, steps=3)
+    assert buffer.steps[buffer.position - 1] == 3 and buffer.sample(4).steps.shape == (4,)
+    buffer.save(tmp_path / 'with_steps.npz')
+    restored.load(tmp_path / 'with_steps.npz')
+    assert restored.steps[buffer.position - 1] == 3
+    with np.load(tmp_path / 'buffer.npz') as data:
+        np.savez(tmp_path / 'old.npz', **{k: data[k] for k in data.files if k != 'steps'})
+    restored.load(tmp_path / 'old.npz')
+    assert np.all(restored.steps == 1)
+    with pytest.raises(ValueError, match='at least one reward'):
+        buffer.add([0, 0, 0], [0, 0], 1.0, [0, 0, 0], False, steps=0)
     with pytest.raises(ValueError, match='NaN'):
         buffer.add([np.nan, 0, 0], [0, 0], 0.0, [0, 0, 0], False)
 

@@ -42,7 +42,11 @@ bringup:
     episodes: 60
     warmup_episodes: 10         # uniform random actions first (100 s of practice), as in the RealAnt experiments
     run_dir: runs/real
-    hyperparameters: "{}"      # YAML mapping of settings for the chosen algorithm; defaults: REDQ UTD 20, TD3/SAC UTD 1
+    # The pose arrives 100 ms (2 control steps) late, and so does the reward computed from it: the
+    # learner sees the 3 actions the pose cannot show yet, and 3-step returns bring an action's reward
+    # back to it directly (docs/BENCHMARKS.md, "Latency").
+    action_history: 3
+    hyperparameters: "{n_step: 3}"   # YAML mapping of the algorithm's settings; defaults: REDQ UTD 20, TD3/SAC UTD 1
 
 /**/episode_logger:
   ros__parameters:

@@ -54,7 +54,11 @@ bringup:
     warmup_episodes: 10         # uniform random actions first (100 s of practice), as in the RealAnt experiments
     seed: 0
     run_dir: runs/latest
-    hyperparameters: "{}"      # YAML mapping of settings for the chosen algorithm; defaults: REDQ UTD 20, TD3/SAC UTD 1
+    # The pose arrives 100 ms (2 control steps) late, and so does the reward computed from it: the
+    # learner sees the 3 actions the pose cannot show yet, and 3-step returns bring an action's reward
+    # back to it directly (docs/BENCHMARKS.md, "Latency").
+    action_history: 3
+    hyperparameters: "{n_step: 3}"   # YAML mapping of the algorithm's settings; defaults: REDQ UTD 20, TD3/SAC UTD 1
     torch_threads: 0            # 0: one per core; with several graphs on one machine, cores / graphs
 
 /**/episode_logger:

@@ -7,7 +7,8 @@ the topics an observation is made of, builds the vector for a stamp, and
 turns an action in [-1, 1] into the robot's command message.
 
 Per control step (an `episode_status` message from the reward monitor,
-graph_common.episode_status): observation at the step's stamp → store the
+graph_common.episode_status): observation at the step's stamp (with the last `action_history` actions
+appended, if set) → store the
 transition (previous observation, previous action, this step's reward, this
 observation, terminated) → act (uniform random during the warm-up episodes,
 then the policy) → publish the command. Rewards are stored multiplied by
@@ -48,6 +49,7 @@ from graph_common.throttled_log import ThrottledLog
 from rl_agents import make_agent
 from rl_agents.checkpoint import load_latest, save_checkpoint, seed_everything
 from rl_agents.learning_curve import append_episode, plot_learning_curve, read_episodes
+from rl_agents.n_step import NStepReturns
 from rl_agents.replay_buffer import ReplayBuffer
 
 
@@ -71,6 +73,9 @@ class Learner(Node):
         self.declare_parameter('observation_spec', 'realant_bringup.observation_spec:RealAntObservationSpec',
                                described("the robot's observation spec, 'module:Class'"))
         self.declare_parameter('observation_frames', 4, described('control steps stacked in an observation'))
+        self.declare_parameter('action_history', 0, described(
+            'append the last N actions taken to the observation (0 = none); with observation latency these '
+            'are the actions whose effect the observation cannot show yet'))
         self.declare_parameter('episodes', 30, described('episodes to run (counting resumed ones), then exit'))
         self.declare_parameter('warmup_episodes', 3, described('episodes of uniform random actions first'))
         self.declare_parameter('seed', 0, described('seed of every random generator'))
@@ -103,11 +108,16 @@ class Learner(Node):
 
         self.spec = load_class(get('observation_spec'))(frames=get('observation_frames'))
         self.spec.attach(self)
+        if get('action_history') < 0:
+            raise ValueError(f"parameter 'action_history' must be 0 or more, got {get('action_history')}")
+        # The last actions, newest first; zeros at an episode's start.
+        self.past_actions = np.zeros((get('action_history'), self.spec.action_dim), dtype=np.float32)
+        obs_dim = self.spec.obs_dim + self.past_actions.size
         hyperparameters = yaml.safe_load(get('hyperparameters')) or {}
-        self.agent = make_agent(self.algorithm, self.spec.obs_dim, self.spec.action_dim, hyperparameters,
+        self.agent = make_agent(self.algorithm, obs_dim, self.spec.action_dim, hyperparameters,
                                 device=get('device') or None)
-        self.buffer = ReplayBuffer((self.spec.obs_dim,), self.spec.action_dim, get('buffer_capacity'),
-                                   seed=get('seed'))
+        self.buffer = ReplayBuffer((obs_dim,), self.spec.action_dim, get('buffer_capacity'), seed=get('seed'))
+        self.returns = NStepReturns(self.agent.config.n_step, self.agent.config.gamma)
         self.counters = {'episode': 0, 'env_steps': 0}
         checkpoint = load_latest(self.run_dir)
         if checkpoint is not None:
@@ -172,15 +182,21 @@ class Learner(Node):
             self.skipped_steps += 1
             self.log.error(f'step {step.step}: observation has non-finite values; not acted on, not stored')
             return
-        self._step(observation, step)
+        self._step(np.concatenate([observation, self.past_actions.ravel()]), step)
+
+    def _store(self, obs, action, reward, next_obs, terminated, episode_ends):
+        """One step's transition into the buffer (as the n-step transitions it completes)."""
+        transitions = self.returns.add(obs, action, reward * self.reward_scale, next_obs, terminated)
+        if episode_ends and not terminated:   # truncated: the open windows bootstrap from here
+            transitions += self.returns.truncate(next_obs)
+        for transition in transitions:
+            self.buffer.add(*transition)
+        self.counters['env_steps'] += 1
+        self.episode_steps += 1
 
     def _step(self, observation, step):
         if self.previous is not None:
-            previous_observation, previous_action = self.previous
-            self.buffer.add(previous_observation, previous_action, step.reward * self.reward_scale, observation,
-                            step.terminated)
-            self.counters['env_steps'] += 1
-            self.episode_steps += 1
+            self._store(*self.previous, step.reward, observation, step.terminated, step.done)
         if step.done:
             self._end_episode(step)
             return
@@ -190,6 +206,8 @@ class Learner(Node):
             action = self.agent.act(observation)
         self.command_pub.publish(self.spec.command(action))
         self.previous = (observation, action)
+        if len(self.past_actions):
+            self.past_actions = np.concatenate([action[None].astype(np.float32), self.past_actions[:-1]])
         self.episode_actions.append(action)
 
     def _end_without_observation(self, step):
@@ -200,11 +218,8 @@ class Learner(Node):
         observation cannot be stored honestly and is dropped.
         """
         if self.previous is not None and step.terminated:
-            previous_observation, previous_action = self.previous
-            self.buffer.add(previous_observation, previous_action, step.reward * self.reward_scale,
-                            previous_observation, True)
-            self.counters['env_steps'] += 1
-            self.episode_steps += 1
+            previous_observation, _ = self.previous
+            self._store(*self.previous, step.reward, previous_observation, True, True)
         self.log.warn(f'episode {step.episode} ended ({step.reason}) without an observation at its last step')
         self._end_episode(step)
 
@@ -246,6 +261,8 @@ class Learner(Node):
         self.progress.set_postfix_str(f'return {step.episode_return:.3f} | steps {self.episode_steps} | '
                                       f'{updates / seconds if seconds else 0:.0f} updates/s', refresh=True)
         self.previous, self.episode_steps, self.episode_actions = None, 0, []
+        self.past_actions[:] = 0.0
+        self.returns.clear()    # a truncation without an observation leaves windows that cannot be closed
         self.spec.reset()
         self._ask_for_episode()
 

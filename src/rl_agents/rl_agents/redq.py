@@ -67,7 +67,7 @@ class REDQ(TD3):
         subset = torch.randperm(c.num_critics)[:c.num_target_critics].to(self.device)
         next_action = self.smoothed_target_action(batch.next_obs)
         next_q = self.critic_target(batch.next_obs, next_action, members=subset).min(dim=0).values  # [M, B] -> [B]
-        return bellman_target(batch.rewards, batch.terminated, next_q, c.gamma)
+        return bellman_target(batch.rewards, batch.terminated, next_q, c.gamma, batch.steps)
 
     def policy_q(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """The Q the actor climbs: the ensemble mean (1/N) sum_i Q_i(s, a)."""

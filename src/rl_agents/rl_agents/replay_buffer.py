@@ -10,7 +10,9 @@ fell, the goal was reached) stops the Bellman target from bootstrapping.
 An episode cut by a time limit or by the operator is *truncated*; its last
 transition is stored with `terminated=False` and its real next observation,
 because the state after it still had a future. That is why there is no
-`truncated` column here: the buffer stores what the target needs.
+`truncated` column here: the buffer stores what the target needs. `steps`
+is how many rewards `reward` sums (1, or up to n for n-step returns,
+n_step.py), so the target discounts its bootstrap by gamma^steps.
 
 `save`/`load` write everything, including the sampling RNG's state, so a
 learner that restarts resumes exactly where it stopped. The file is written
@@ -35,12 +37,13 @@ class ReplayBatch(NamedTuple):
     rewards: torch.Tensor      # [B]
     next_obs: torch.Tensor     # [B, *obs_shape]
     terminated: torch.Tensor   # [B], 1.0 where the episode ended in a terminal state
+    steps: torch.Tensor | None = None   # [B], rewards summed in `rewards` (None: all one-step)
 
 
 class ReplayBuffer:
     """A fixed-capacity ring buffer of transitions, sampled uniformly with replacement."""
 
-    _COLUMNS = ('obs', 'actions', 'rewards', 'next_obs', 'terminated')
+    _COLUMNS = ('obs', 'actions', 'rewards', 'next_obs', 'terminated', 'steps')
 
     def __init__(self, obs_shape, action_dim: int, capacity: int, seed: int | None = None):
         """Preallocate room for `capacity` transitions.
@@ -59,14 +62,18 @@ class ReplayBuffer:
         self.rewards = np.zeros(self.capacity, dtype=np.float32)
         self.next_obs = np.zeros((self.capacity, *self.obs_shape), dtype=np.float32)
         self.terminated = np.zeros(self.capacity, dtype=np.float32)
+        self.steps = np.ones(self.capacity, dtype=np.float32)
         self.position = 0   # where the next transition goes
         self.size = 0       # how many slots hold a transition
 
     def __len__(self) -> int:
         return self.size
 
-    def add(self, obs, action, reward: float, next_obs, terminated: bool) -> None:
-        """Store one transition. Pass `terminated` only: a truncation is not a terminal state."""
+    def add(self, obs, action, reward: float, next_obs, terminated: bool, steps: int = 1) -> None:
+        """Store one transition. Pass `terminated` only: a truncation is not a terminal state.
+
+        `steps`: how many rewards `reward` sums (n-step returns); 1 for an ordinary transition.
+        """
         obs = np.asarray(obs, dtype=np.float32)
         next_obs = np.asarray(next_obs, dtype=np.float32)
         action = np.asarray(action, dtype=np.float32)
@@ -78,12 +85,15 @@ class ReplayBuffer:
         if not (np.all(np.isfinite(obs)) and np.all(np.isfinite(next_obs))
                 and np.all(np.isfinite(action)) and np.isfinite(reward)):
             raise ValueError('transition contains NaN or infinity; not stored')
+        if int(steps) < 1:
+            raise ValueError(f'a transition sums at least one reward, got steps={steps}')
         i = self.position
         self.obs[i] = obs
         self.actions[i] = action
         self.rewards[i] = reward
         self.next_obs[i] = next_obs
         self.terminated[i] = float(bool(terminated))
+        self.steps[i] = int(steps)
         self.position = (self.position + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
@@ -126,8 +136,11 @@ class ReplayBuffer:
                 raise ValueError(f"saved buffer has capacity {meta['capacity']}, this one {self.capacity}")
             for name in self._COLUMNS:
                 column = getattr(self, name)
+                if name == 'steps' and name not in data:
+                    column[:] = 1     # saved before n-step returns existed: all one-step transitions
+                    continue
                 column[:meta['size']] = data[name]
-                column[meta['size']:] = 0
+                column[meta['size']:] = 1 if name == 'steps' else 0
         self.position = meta['position']
         self.size = meta['size']
         self.rng.bit_generator.state = meta['rng_state']

@@ -35,6 +35,7 @@ class SACConfig:
     critic_lr: float = 3e-4            # Adam learning rate of the critics
     alpha_lr: float = 3e-4             # Adam learning rate of log(alpha)
     gamma: float = 0.99                # discount factor
+    n_step: int = 1                    # rewards summed per target (n_step.py); >1 helps when rewards come late
     tau: float = 0.005                 # Polyak averaging rate of the target critics
     batch_size: int = 256              # transitions per gradient step
     utd_ratio: int = 1                 # gradient steps per collected transition
@@ -76,7 +77,7 @@ class SAC(OffPolicyAgent):
         next_action, next_log_prob = self.actor(batch.next_obs)
         next_q = self.critic_target(batch.next_obs, next_action).min(dim=0).values    # [N, B] -> [B]
         next_value = next_q - self.temperature.alpha * next_log_prob
-        return bellman_target(batch.rewards, batch.terminated, next_value, self.config.gamma)
+        return bellman_target(batch.rewards, batch.terminated, next_value, self.config.gamma, batch.steps)
 
     def policy_q(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """The Q the actor climbs: min_i Q_i(s, a) over the twin critics."""

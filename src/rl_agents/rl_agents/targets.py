@@ -1,6 +1,7 @@
 """The two pieces of temporal-difference learning that every algorithm here shares.
 
-- `bellman_target`: y = r + gamma * (1 - terminated) * V(s'). Only a real
+- `bellman_target`: y = r + gamma^m * (1 - terminated) * V(s'), m the number
+  of rewards r sums (1, or up to n with n-step returns). Only a real
   terminal state cuts the future off; a time-limit truncation keeps
   bootstrapping from V(s') (Gymnasium's terminated vs truncated).
 - `polyak_update`: target networks trail the online networks,
@@ -12,9 +13,10 @@ from torch import nn
 
 
 def bellman_target(rewards: torch.Tensor, terminated: torch.Tensor, next_value: torch.Tensor,
-                   gamma: float) -> torch.Tensor:
-    """y = r + gamma * (1 - terminated) * V(s'), elementwise over the batch."""
-    return rewards + gamma * (1.0 - terminated) * next_value
+                   gamma: float, steps: torch.Tensor | None = None) -> torch.Tensor:
+    """y = r + gamma^steps * (1 - terminated) * V(s'), elementwise over the batch (steps None: 1)."""
+    discount = gamma if steps is None else gamma ** steps
+    return rewards + discount * (1.0 - terminated) * next_value
 
 
 @torch.no_grad()

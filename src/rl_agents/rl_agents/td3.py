@@ -41,6 +41,7 @@ class TD3Config:
     actor_lr: float = 3e-4             # Adam learning rate of the actor
     critic_lr: float = 3e-4            # Adam learning rate of the critics
     gamma: float = 0.99                # discount factor
+    n_step: int = 1                    # rewards summed per target (n_step.py); >1 helps when rewards come late
     tau: float = 0.005                 # Polyak averaging rate of the target networks
     batch_size: int = 256              # transitions per gradient step
     utd_ratio: int = 1                 # gradient steps per collected transition
@@ -89,7 +90,7 @@ class TD3(OffPolicyAgent):
         """y = r + gamma (1 - terminated) min_{i=1,2} Q'_i(s', a'), a' the smoothed target action."""
         next_action = self.smoothed_target_action(batch.next_obs)
         next_q = self.critic_target(batch.next_obs, next_action).min(dim=0).values   # [2, B] -> [B]
-        return bellman_target(batch.rewards, batch.terminated, next_q, self.config.gamma)
+        return bellman_target(batch.rewards, batch.terminated, next_q, self.config.gamma, batch.steps)
 
     def policy_q(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """The Q the actor climbs: Q_1(s, a), the deterministic policy gradient through critic 1."""
