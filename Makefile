@@ -61,7 +61,7 @@ bench-learning: $(STAMP_BUILD)
 	$(WITH_ENV) python bench/learning.py --jobs $(JOBS)
 
 bench-ablation: $(STAMP_BUILD)
-	$(WITH_ENV) python bench/learner_ablation.py --seeds 0 1 --reference-poses
+	$(WITH_ENV) python bench/learner_ablation.py --camera-model --action-history 3 --set n_step=3 --seeds 0 1 --reference-poses
 
 clean:
 	rm -rf ws/build ws/install ws/log

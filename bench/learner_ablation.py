@@ -1,11 +1,15 @@
 """Ablation: which learner settings let the actor learn RealAnt's stand, in minutes instead of hours.
 
 NOT the learning benchmark (bench/learning.py runs the real graph). This loop drives the PyBullet
-RealAnt directly, without the camera: observations are built from the simulator's ground truth with
-the observation spec's own frame layout, the same 0.1 s observation latency as the training graph,
-the servo driver's per-step goal ramp, and the task's own reward and termination functions. Without
-rendering and ArUco an episode of TD3 costs seconds, so settings can be compared side by side. What
-it found goes to the graph through rl_agents' defaults, and the graph's benchmark says whether it held.
+RealAnt directly, without rendering: observations in the observation spec's own frame layout, the same
+0.1 s observation latency as the training graph, the reward one latency late as the graph's monitor
+computes it (--immediate-reward: from the newest state), the servo driver's per-step goal ramp
+(--no-goal-ramp: without), and the task's own reward and termination functions. The torso comes from
+ground truth, or with --camera-model from a model of aruco_pose (true pose plus the estimator's
+measured noise, through its own smoother and velocity estimate), which then also feeds the reward.
+Without rendering and ArUco an episode of TD3 costs seconds, so settings can be compared side by
+side. What it found goes to the graph through rl_agents' defaults and the training configs, and the
+graph's benchmark says whether it held.
 
 Variants (each a dict of hyperparameters for the agent):
     defaults                  observation normalisation and the pre-tanh penalty (the library's defaults)
@@ -13,7 +17,8 @@ Variants (each a dict of hyperparameters for the agent):
     no_preactivation_penalty  the actor climbs Q alone (TD3/REDQ)
     neither                   both off: the learner as it was before 2026-12-14
 
-    tools/with_env python bench/learner_ablation.py --algo td3 --episodes 50 --seeds 0 1
+    tools/with_env python bench/learner_ablation.py --algo td3 --episodes 50 --seeds 0 1 \
+        --camera-model --action-history 3 --set n_step=3
 
 Prints one JSON line: per variant and seed the mean return of the last 10 episodes, how many episodes
 flipped, and the fraction of action values beyond ±0.95 in those last episodes (a uniform random
