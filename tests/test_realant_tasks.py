@@ -55,6 +55,23 @@ def test_episode_ends_flipped_terminates_and_left_arena_truncates():
     assert 'left_arena' not in tasks.TERMINAL_REASONS
 
 
+def test_the_arena_lies_inside_the_simulated_cameras_view_with_the_whole_torso_board():
+    # Leaving the arena must end an episode (a truncation) before the camera loses the board (a
+    # termination): every arena corner, with the board around it, projects inside the image.
+    from realant_bringup.boards import BOARDS
+    from sim_bridge.realant_world import CameraSettings
+    camera, settings = CameraSettings(), tasks.TaskSettings()
+    K = camera.intrinsics()
+    depth = camera.position[2] - settings.stand_height
+    half_diagonal = math.hypot(BOARDS['torso'].width, BOARDS['torso'].height) / 2
+    for x in (settings.arena_min[0], settings.arena_max[0]):
+        for y in (settings.arena_min[1], settings.arena_max[1]):
+            for dx, dy in ((-1, -1), (-1, 1), (1, -1), (1, 1)):
+                u = K[0, 2] + K[0, 0] * (x + dx * half_diagonal - camera.position[0]) / depth
+                v = K[1, 2] - K[1, 1] * (y + dy * half_diagonal - camera.position[1]) / depth
+                assert 0 <= u <= camera.width - 1 and 0 <= v <= camera.height - 1, (x, y, u, v)
+
+
 def test_a_termination_is_charged_the_worst_reward_of_each_step_not_run():
     stand = tasks.TaskSettings(task='stand')
     assert tasks.termination_reward(stand, 150) == pytest.approx(150 * -0.12 ** 2)

@@ -53,8 +53,12 @@ class TaskSettings:
     walk_direction: float = 0.0         # rad, direction in the arena the robot should walk
     max_tilt: float = math.radians(45.0)  # |roll| or |pitch| beyond this: flipped (the board
                                           # is lost to the camera soon after)
-    arena_min: tuple = (-0.05, -0.35)   # x, y bounds the torso must stay within (m)
-    arena_max: tuple = (0.75, 0.35)
+    # x, y bounds the torso must stay within (m): inside what the camera sees at standing height, with
+    # room for the whole torso board, so that wandering off ends as a truncation ('left_arena') before
+    # the camera loses the board (a termination). The stand-in's camera, 0.85 m above (0.30, 0), sees
+    # x -0.15..0.75 and y -0.34..0.34 at 0.12 m (tests/test_realant_tasks.py checks the margin).
+    arena_min: tuple = (-0.05, -0.25)
+    arena_max: tuple = (0.65, 0.25)
     walk_speed_bound: float = 0.3       # m/s; walk's worst step reward is -walk_speed_bound
     termination_penalty: bool = True    # charge a termination the worst reward of each step not run
 
