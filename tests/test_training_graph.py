@@ -37,7 +37,8 @@ bringup:
     seed: 5
     run_dir: {run_dir}
     max_updates_per_episode: 30
-    hyperparameters: "{{hidden_sizes: [32, 32], batch_size: 8}}"
+    action_history: 3
+    hyperparameters: "{{hidden_sizes: [32, 32], batch_size: 8, n_step: 3}}"
 /**/episode_logger:
   ros__parameters:
     output_dir: {output_dir}
