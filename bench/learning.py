@@ -3,7 +3,8 @@
 Runs the real training graph (realant_sim in lockstep with rendering, aruco_pose, reward_monitor,
 learner; the episode logger is left out to spare the disk) once per (task, algorithm, seed), reads the
 learner's episodes.jsonl, and reports the practice time (control steps / 20 Hz) until the mean return
-of the last 3 episodes first reaches the task's threshold. REDQ, TD3 and SAC run in the same call of
+of the last 3 episodes first reaches the task's threshold (an episode cut short by leaving the arena
+counted at its mean step reward over a full episode: `full_length_return`). REDQ, TD3 and SAC run in the same call of
 the script, so their figures compare on the same machine. Prints one JSON line.
 
     tools/with_env python bench/learning.py --tasks stand turn walk --algos redq td3 sac --seeds 0 1 2 \\
@@ -31,6 +32,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import yaml
 from tqdm import tqdm
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -43,9 +45,28 @@ RUNNING_LOCK = threading.Lock()
 STOPPING = threading.Event()    # set on Ctrl-C / SIGTERM: no run stopped then is recorded as finished
 
 
-def minutes_to_threshold(episodes, threshold, control_rate_hz=20.0):
+def episode_length():
+    """The reward monitor's time limit in the training config (steps)."""
+    return int(yaml.safe_load(GRAPH.read_text())['/**/reward_monitor']['ros__parameters']['max_steps'])
+
+
+def full_length_return(record, length):
+    """An episode's return on the scale of a full-length one, which is what the thresholds are.
+
+    An episode truncated early (the robot left the arena) summed fewer steps; stand's and turn's rewards
+    are never positive, so taken as it is, leaving the arena early would score better. Its return is
+    scaled by length / steps (its mean step reward over a full episode). A time limit is full length,
+    and a termination is already charged for the steps it did not run.
+    """
+    if record['terminated'] or record['steps'] >= length or record['steps'] == 0:
+        return record['return']
+    return record['return'] * length / record['steps']
+
+
+def minutes_to_threshold(episodes, threshold, control_rate_hz=20.0, length=None):
+    length = length or episode_length()
     steps = np.cumsum([e['steps'] for e in episodes])
-    returns = np.array([e['return'] for e in episodes])
+    returns = np.array([full_length_return(e, length) for e in episodes])
     for i in range(WINDOW - 1, len(episodes)):
         if returns[i - WINDOW + 1:i + 1].mean() >= threshold:
             return float(steps[i] / control_rate_hz / 60.0)

@@ -1,0 +1,29 @@
+"""The learning benchmark's figure: minutes of practice until the mean of 3 returns reaches a threshold."""
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'bench'))
+import learning  # noqa: E402
+
+
+def record(ret, steps=200, terminated=False):
+    return {'return': ret, 'steps': steps, 'terminated': terminated}
+
+
+def test_a_run_reaches_the_threshold_when_three_returns_average_above_it():
+    episodes = [record(-0.010), record(-0.008), record(-0.006), record(-0.006), record(-0.007)]
+    # Means of 3: -0.008, -0.00667 (reached after 4 episodes = 800 steps = 0.667 min at 20 Hz).
+    assert learning.minutes_to_threshold(episodes, -0.007, length=200) == pytest.approx(800 / 20 / 60)
+    assert learning.minutes_to_threshold(episodes[:3], -0.007, length=200) is None
+
+
+def test_leaving_the_arena_early_does_not_make_a_better_return():
+    # Three episodes cut short at 100 steps with -0.004 each: -0.008 per full episode, not -0.004.
+    short = [record(-0.004, steps=100) for _ in range(3)]
+    assert learning.full_length_return(short[0], 200) == pytest.approx(-0.008)
+    assert learning.minutes_to_threshold(short, -0.007, length=200) is None
+    # A termination is charged for the steps it did not run already: counted as it is.
+    assert learning.full_length_return(record(-0.5, steps=50, terminated=True), 200) == -0.5
+    assert learning.episode_length() == 200   # the training config's time limit
