@@ -87,8 +87,10 @@ def run_one(task, algo, seed, episodes, out_dir, extra_params, stop_at_threshold
         # (Recomputed from the run's records, so a changed threshold applies to earlier runs too.)
         result.update(minutes_to_threshold=minutes_to_threshold(read_records(run_dir), THRESHOLDS[task]),
                       threshold=THRESHOLDS[task])
-        if result.get('episodes_asked', 0) >= episodes or result.get('minutes_to_threshold') is not None:
-            return result            # finished by an earlier call of the script
+        # Finished: all its episodes run, or the threshold reached as it is counted now. (A run stopped
+        # at a threshold that no longer holds goes on from its checkpoint.)
+        if len(read_records(run_dir)) >= episodes or result.get('minutes_to_threshold') is not None:
+            return result
     if report_only:
         return {'task': task, 'algorithm': algo, 'seed': seed, 'not_run': True, 'minutes_to_threshold': None,
                 'episodes_done_so_far': len(read_records(run_dir))}
