@@ -189,6 +189,9 @@ def test_sim_rejects_bad_joint_commands_and_obeys_good_ones(rclpy_context, node_
     times = np.array([stamp_to_ns(s.header.stamp) * 1e-9 for s in moves])
     hip = np.array([s.position[0] for s in moves])
     assert times[-1] - times[0] >= 0.25, 'the 0.3 rad move was faster than the step limit allows'
-    assert np.max(np.abs(np.diff(hip)) / np.diff(times)) < 1.0 + 0.2
+    # The servo follows a goal that moves 0.05 rad per step; it may catch up within a step, never get
+    # ahead (0.01 rad: two units of the servo's quantised reading).
+    periods = np.round((times - times[0]) / 0.05)
+    assert np.all(np.abs(hip - hip[0]) <= 0.05 * (periods + 1) + 0.01), list(zip(periods, hip - hip[0]))
     assert proc.poll() is None
     node.destroy_node()
