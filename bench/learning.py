@@ -73,6 +73,30 @@ def minutes_to_threshold(episodes, threshold, control_rate_hz=20.0, length=None)
     return None
 
 
+def run_summary(records, length):
+    """What docs/BENCHMARKS.md's results table shows of one run: returns (full length) of the random
+    warm-up and of the learned episodes, how often the actor saturated, and how episodes ended."""
+    warmup = [full_length_return(r, length) for r in records if r.get('warmup')]
+    learned = [r for r in records if not r.get('warmup')]
+    returns = [full_length_return(r, length) for r in learned]
+    saturation = [r['saturated_action_fraction'] for r in learned if 'saturated_action_fraction' in r]
+    reasons = {}
+    for r in records:
+        reasons[r['reason']] = reasons.get(r['reason'], 0) + 1
+
+    def rounded(value):
+        return None if value is None else float(np.format_float_positional(value, precision=3, fractional=False))
+    return {'warmup_episodes': len(warmup), 'learned_episodes': len(learned),
+            'warmup_mean_return': rounded(np.mean(warmup)) if warmup else None,
+            'learned_median_return': rounded(np.median(returns)) if returns else None,
+            'learned_best_return': rounded(max(returns)) if returns else None,
+            'last3_mean_return': rounded(np.mean([full_length_return(r, length) for r in records[-WINDOW:]]))
+            if records else None,
+            'learned_saturation_median': round(float(np.median(saturation)), 3) if saturation else None,
+            'learned_saturation_max': round(float(max(saturation)), 3) if saturation else None,
+            'episode_ends': reasons}
+
+
 def read_records(run_dir):
     path = run_dir / 'episodes.jsonl'
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
@@ -85,11 +109,12 @@ def run_one(task, algo, seed, episodes, out_dir, extra_params, stop_at_threshold
     if result_path.exists():
         result = json.loads(result_path.read_text())
         # (Recomputed from the run's records, so a changed threshold applies to earlier runs too.)
-        result.update(minutes_to_threshold=minutes_to_threshold(read_records(run_dir), THRESHOLDS[task]),
-                      threshold=THRESHOLDS[task])
+        records = read_records(run_dir)
+        result.update(minutes_to_threshold=minutes_to_threshold(records, THRESHOLDS[task]),
+                      threshold=THRESHOLDS[task], summary=run_summary(records, episode_length()))
         # Finished: all its episodes run, or the threshold reached as it is counted now. (A run stopped
         # at a threshold that no longer holds goes on from its checkpoint.)
-        if len(read_records(run_dir)) >= episodes or result.get('minutes_to_threshold') is not None:
+        if len(records) >= episodes or result.get('minutes_to_threshold') is not None:
             return result
     if report_only:
         return {'task': task, 'algorithm': algo, 'seed': seed, 'not_run': True, 'minutes_to_threshold': None,
@@ -133,7 +158,8 @@ def run_one(task, algo, seed, episodes, out_dir, extra_params, stop_at_threshold
               'wall_minutes': round(wall / 60, 2),
               'practice_minutes': round(sum(r['steps'] for r in records) / 20.0 / 60.0, 2),
               'minutes_to_threshold': minutes_to_threshold(records, THRESHOLDS[task]),
-              'threshold': THRESHOLDS[task], 'returns': [round(r['return'], 4) for r in records],
+              'threshold': THRESHOLDS[task], 'summary': run_summary(records, episode_length()),
+              'returns': [round(r['return'], 4) for r in records],
               'reasons': [r['reason'] for r in records]}
     if process.returncode == 0 or stopped_early:
         result_path.write_text(json.dumps(result))

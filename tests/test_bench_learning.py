@@ -27,3 +27,19 @@ def test_leaving_the_arena_early_does_not_make_a_better_return():
     # A termination is charged for the steps it did not run already: counted as it is.
     assert learning.full_length_return(record(-0.5, steps=50, terminated=True), 200) == -0.5
     assert learning.episode_length() == 200   # the training config's time limit
+
+
+def test_a_runs_summary_separates_the_warm_up_and_counts_truncated_episodes_at_full_length():
+    records = [{**record(-0.010), 'warmup': True, 'reason': 'time_limit', 'saturated_action_fraction': 0.05},
+               {**record(-0.004, steps=100), 'warmup': False, 'reason': 'left_arena',
+                'saturated_action_fraction': 0.10},
+               {**record(-0.006), 'warmup': False, 'reason': 'time_limit', 'saturated_action_fraction': 0.02}]
+    summary = learning.run_summary(records, 200)
+    assert summary['warmup_episodes'] == 1 and summary['learned_episodes'] == 2
+    assert summary['warmup_mean_return'] == pytest.approx(-0.010)
+    assert summary['learned_best_return'] == pytest.approx(-0.006)     # not the short episode's -0.004
+    assert summary['learned_median_return'] == pytest.approx(-0.007)
+    assert summary['last3_mean_return'] == pytest.approx(-0.008)
+    assert summary['learned_saturation_median'] == pytest.approx(0.06)
+    assert summary['learned_saturation_max'] == pytest.approx(0.10)
+    assert summary['episode_ends'] == {'time_limit': 2, 'left_arena': 1}
