@@ -23,7 +23,9 @@ Variants (each a dict of hyperparameters for the agent):
 Prints one JSON line: per variant and seed the mean return of the last 10 episodes, how many episodes
 flipped, and the fraction of action values beyond ±0.95 in those last episodes (a uniform random
 policy has 0.05; a saturated actor 0.6 to 1.0); with --reference-poses also the returns of holding
-constant poses, which place the learnt returns between "random" and "as good as it gets".
+constant poses, and with --reference-random those of uniform random actions (the warm-up policy) and
+how often 3 of them in a row reach bench/learning.py's threshold: reference points that place the
+learnt returns between "random" and "as good as it gets".
 """
 import argparse
 import collections
@@ -49,6 +51,8 @@ from rl_agents.learner_node import saturated_fraction
 from rl_agents.n_step import NStepReturns
 from rl_agents.replay_buffer import ReplayBuffer
 from sim_bridge.realant_world import RealAntWorld
+
+import learning   # bench/learning.py: the thresholds and how it counts a return
 
 VARIANTS = {
     'defaults': {},
@@ -123,9 +127,12 @@ def start_episode(world: RealAntWorld, start_pose) -> GoalRamp:
 
 
 def run(task, algo, variant, seed, episodes, latency_steps, frames=4, height_noise_m=0.0, velocity_noise=0.0,
-        camera=None, goal_ramp=True, delayed_reward=True, action_history=0, overrides=None, fixed_action=None):
+        camera=None, goal_ramp=True, delayed_reward=True, action_history=0, overrides=None, fixed_action=None,
+        random_policy=False):
     """One learning run. `camera`: None for ground truth, else (position noise (x, y, z) m, orientation
-    noise rad) for a CameraModel, whose estimate then also feeds the reward and the termination."""
+    noise rad) for a CameraModel, whose estimate then also feeds the reward and the termination.
+    `fixed_action` (one pose held) or `random_policy` (the warm-up's uniform actions throughout): a
+    reference point, nothing learned."""
     rng = np.random.default_rng(seed)
     torch.manual_seed(seed)
     world = RealAntWorld()
@@ -167,7 +174,7 @@ def run(task, algo, variant, seed, episodes, latency_steps, frames=4, height_noi
             for step in range(STEPS_PER_EPISODE):
                 if fixed_action is not None:      # a reference point: one pose held, nothing learned
                     action = fixed_action
-                elif episode < WARMUP_EPISODES:
+                elif episode < WARMUP_EPISODES or random_policy:
                     action = rng.uniform(-1, 1, robot_spec.NUM_JOINTS)
                 else:
                     action = agent.act(obs)
@@ -195,9 +202,10 @@ def run(task, algo, variant, seed, episodes, latency_steps, frames=4, height_noi
                 obs = next_obs
                 if reason:
                     break
-            if episode >= WARMUP_EPISODES - 1 and fixed_action is None:   # train between episodes
+            if episode >= WARMUP_EPISODES - 1 and fixed_action is None and not random_policy:  # train between episodes
                 agent.update(buffer, (step + 1) * agent.updates_per_env_step)
-            records.append({'return': total, 'flipped': terminated, 'saturated': saturated_fraction(actions)})
+            records.append({'return': total, 'flipped': terminated, 'saturated': saturated_fraction(actions),
+                            'steps': step + 1, 'terminated': terminated})
     finally:
         world.close()
     last = records[-LAST:]
@@ -205,7 +213,8 @@ def run(task, algo, variant, seed, episodes, latency_steps, frames=4, height_noi
             'last10_mean_return': round(float(np.mean([r['return'] for r in last])), 5),
             'flipped_episodes': int(sum(r['flipped'] for r in records[WARMUP_EPISODES:])),
             'last10_saturated_fraction': round(float(np.mean([r['saturated'] for r in last])), 3),
-            'returns': [round(r['return'], 5) for r in records]}
+            'returns': [round(r['return'], 5) for r in records],
+            'full_length_returns': [round(learning.full_length_return(r, STEPS_PER_EPISODE), 5) for r in records]}
 
 
 def constant_pose_returns(task, latency_steps, camera=None, delayed_reward=True, goal_ramp=True, episodes=3,
@@ -221,6 +230,22 @@ def constant_pose_returns(task, latency_steps, camera=None, delayed_reward=True,
                      delayed_reward=delayed_reward, fixed_action=action)
         returns[f'ankles_{ankle}deg'] = round(float(np.mean(result['returns'])), 5)
     return returns
+
+
+def random_policy_returns(task, latency_steps, camera, delayed_reward, goal_ramp, episodes):
+    """Reference point: uniform random actions (the warm-up's policy) for many episodes, and how often
+    3 consecutive episodes of it average at or above bench/learning.py's threshold for the task (full-
+    length returns, as there): a threshold a random policy reaches by chance measures nothing."""
+    result = run(task, 'td3', 'defaults', 0, episodes, latency_steps, camera=camera, goal_ramp=goal_ramp,
+                 delayed_reward=delayed_reward, random_policy=True)
+    returns = np.array(result['full_length_returns'])
+    windows = np.convolve(returns, np.ones(learning.WINDOW) / learning.WINDOW, mode='valid')
+    threshold = learning.THRESHOLDS[task]
+    return {'episodes': episodes, 'mean': round(float(returns.mean()), 5), 'std': round(float(returns.std()), 5),
+            'best': round(float(returns.max()), 5), 'quantiles_10_50_90': [round(float(q), 5) for q in
+                                                                          np.quantile(returns, [0.1, 0.5, 0.9])],
+            'best_window_mean': round(float(windows.max()), 5), 'threshold': threshold,
+            'windows_at_threshold': int((windows >= threshold).sum()), 'windows': int(len(windows))}
 
 
 def main():
@@ -254,6 +279,9 @@ def main():
                         help='an agent setting for every variant (e.g. utd_ratio=5; the value is read as YAML)')
     parser.add_argument('--reference-poses', action='store_true',
                         help='also report the returns of holding constant poses (reference points)')
+    parser.add_argument('--reference-random', type=int, default=0, metavar='EPISODES',
+                        help='also report the returns of this many episodes of uniform random actions, and how '
+                             'often 3 in a row reach bench/learning.py\'s threshold')
     args = parser.parse_args()
     torch.set_num_threads(1)
     overrides = {name: yaml.safe_load(value) for name, value in (item.split('=', 1) for item in args.set)}
@@ -268,6 +296,11 @@ def main():
                            camera=camera, goal_ramp=not args.no_goal_ramp,
                            delayed_reward=not args.immediate_reward, action_history=args.action_history,
                            overrides=overrides))
+    constant_poses = constant_pose_returns(args.task, latency_steps, camera, not args.immediate_reward,
+                                           not args.no_goal_ramp) if args.reference_poses else None
+    random_policy = random_policy_returns(args.task, latency_steps, camera, not args.immediate_reward,
+                                          not args.no_goal_ramp, args.reference_random) \
+        if args.reference_random else None
     print(json.dumps({'bench': 'learner_ablation', 'task': args.task, 'algo': args.algo,
                       'episodes': args.episodes, 'observation_latency_s': args.observation_latency_s,
                       'height_noise_m': args.height_noise_m, 'velocity_noise': args.velocity_noise,
@@ -277,10 +310,8 @@ def main():
                       'action_history': args.action_history, 'overrides': overrides,
                       'machine': f'{platform.machine()}, {torch.get_num_threads()} torch thread',
                       'date': time.strftime('%Y-%m-%d'), 'wall_s': round(time.time() - started),
-                      'results': results,
-                      'constant_pose_returns': constant_pose_returns(
-                          args.task, latency_steps, camera, not args.immediate_reward, not args.no_goal_ramp)
-                      if args.reference_poses else None}))
+                      'results': results, 'constant_pose_returns': constant_poses,
+                      'random_policy_returns': random_policy}))
 
 
 if __name__ == '__main__':
