@@ -166,6 +166,52 @@ def run_one(task, algo, seed, episodes, out_dir, extra_params, stop_at_threshold
     return result
 
 
+def plot_task(out_dir, task, seed, algos):
+    """out_dir/<task>-s<seed>.png: the algorithms' full-length returns over minutes of practice against
+    the threshold, each run's 3-episode mean where it first reaches it marked. None if no run has data."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    length = episode_length()
+    fig, ax = plt.subplots(figsize=(8, 4.5), dpi=100)
+    plotted = False
+    for algo in algos:
+        records = read_records(out_dir / f'{task}-{algo}-s{seed}')
+        if not records:
+            continue
+        plotted = True
+        minutes = np.cumsum([r['steps'] for r in records]) / 20.0 / 60.0
+        returns = np.array([full_length_return(r, length) for r in records])
+        line, = ax.plot(minutes, returns, '.', alpha=0.45)
+        if len(records) >= WINDOW:
+            means = np.convolve(returns, np.ones(WINDOW) / WINDOW, mode='valid')
+            ax.plot(minutes[WINDOW - 1:], means, '-', color=line.get_color(), lw=2, label=f'{algo} (mean of {WINDOW})')
+        reached = minutes_to_threshold(records, THRESHOLDS[task], length=length)
+        if reached is not None:
+            ax.axvline(reached, color=line.get_color(), ls=':', lw=1)
+    if not plotted:
+        plt.close(fig)
+        return None
+    warmup_minutes = sum(r['steps'] for r in read_records(out_dir / f'{task}-{algos[0]}-s{seed}')
+                         if r.get('warmup')) / 20.0 / 60.0
+    if warmup_minutes:
+        ax.axvspan(0, warmup_minutes, color='0.9', label='random warm-up')
+    ax.axhline(THRESHOLDS[task], color='k', ls='--', lw=1, label=f'threshold {THRESHOLDS[task]:g}')
+    lows = [np.percentile([full_length_return(r, length) for r in read_records(out_dir / f'{task}-{a}-s{seed}')], 5)
+            for a in algos if read_records(out_dir / f'{task}-{a}-s{seed}')]
+    ax.set_ylim(bottom=min(lows + [THRESHOLDS[task]]) - 0.1 * abs(THRESHOLDS[task]))   # a flip's charge off the chart
+    ax.set_xlabel('practice (minutes at 20 Hz)')
+    ax.set_ylabel('episode return (full length)')
+    ax.set_title(f'RealAnt {task}, seed {seed}: dotted lines where each reaches the threshold')
+    ax.grid(alpha=0.3)
+    ax.legend(loc='lower right', fontsize='small')
+    fig.tight_layout()
+    path = out_dir / f'{task}-s{seed}.png'
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def stop_on_signal(signum, frame):
     raise KeyboardInterrupt(f'signal {signum}')
 
@@ -254,9 +300,10 @@ def main():
                 'seeds_reaching_threshold': sum(m is not None for m in reached), 'seeds': len(reached),
                 'median_minutes_to_threshold': float(np.median([m for m in reached if m is not None]))
                 if any(m is not None for m in reached) else None}
+    plots = [plot_task(args.out, task, seed, args.algos) for task in args.tasks for seed in args.seeds]
     print(json.dumps({'bench': 'learning', 'date': time.strftime('%Y-%m-%d'), 'machine': platform.node(),
                       'cpus': os.cpu_count(), 'episodes_per_run': args.episodes, 'window': WINDOW,
-                      'summary': summary, 'runs': runs}))
+                      'summary': summary, 'plots': [str(p) for p in plots if p], 'runs': runs}))
 
 
 if __name__ == '__main__':

@@ -43,3 +43,15 @@ def test_a_runs_summary_separates_the_warm_up_and_counts_truncated_episodes_at_f
     assert summary['learned_saturation_median'] == pytest.approx(0.06)
     assert summary['learned_saturation_max'] == pytest.approx(0.10)
     assert summary['episode_ends'] == {'time_limit': 2, 'left_arena': 1}
+
+
+def test_the_task_plot_draws_the_runs_that_have_episodes(tmp_path):
+    import json
+    run = tmp_path / 'turn-redq-s0'
+    run.mkdir()
+    records = [{**record(-400.0), 'warmup': True, 'reason': 'time_limit'}] * 3 + \
+        [{**record(-100.0), 'warmup': False, 'reason': 'time_limit'}] * 3
+    (run / 'episodes.jsonl').write_text(''.join(json.dumps(r) + '\n' for r in records))
+    path = learning.plot_task(tmp_path, 'turn', 0, ['redq', 'td3'])      # td3 has no run: left out
+    assert path == tmp_path / 'turn-s0.png' and path.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    assert learning.plot_task(tmp_path, 'walk', 0, ['redq']) is None
