@@ -37,8 +37,12 @@ from tqdm import tqdm
 
 ROOT = Path(__file__).resolve().parents[1]
 GRAPH = ROOT / 'src/realant_bringup/config/realant_sim_train.yaml'
-# Return thresholds per 200-step episode (see docs/BENCHMARKS.md for what they mean physically).
-THRESHOLDS = {'stand': -0.007, 'turn': -150.0, 'walk': 5.0}
+# Return thresholds per 200-step episode (see docs/BENCHMARKS.md for what they mean physically). Each
+# lies above what 3 episodes in a row of the random warm-up policy reached in 300 episodes through the
+# camera model (`bench/learner_ablation.py --reference-random 300`; best 3-episode means: turn -209,
+# walk 4.2), so reaching it is learning, not luck: turn -100 (facing the target within about 6 s and
+# holding), walk 10 (5 cm/s forward on average, 0.5 m per full episode).
+THRESHOLDS = {'stand': -0.007, 'turn': -100.0, 'walk': 10.0}
 WINDOW = 3
 RUNNING = set()                 # graphs running now, stopped together on Ctrl-C or SIGTERM
 RUNNING_LOCK = threading.Lock()
