@@ -44,6 +44,7 @@ GRAPH = ROOT / 'src/realant_bringup/config/realant_sim_train.yaml'
 # holding), walk 10 (5 cm/s forward on average, 0.5 m per full episode).
 THRESHOLDS = {'stand': -0.007, 'turn': -100.0, 'walk': 10.0}
 WINDOW = 3
+POLL_S = 5.0                    # how often a running graph's episodes are checked against the threshold
 RUNNING = set()                 # graphs running now, stopped together on Ctrl-C or SIGTERM
 RUNNING_LOCK = threading.Lock()
 STOPPING = threading.Event()    # set on Ctrl-C / SIGTERM: no run stopped then is recorded as finished
@@ -145,7 +146,7 @@ def run_one(task, algo, seed, episodes, out_dir, extra_params, stop_at_threshold
         stopped_early = False
         try:
             while process.poll() is None:
-                time.sleep(5.0)
+                time.sleep(POLL_S)
                 if stop_at_threshold and minutes_to_threshold(read_records(run_dir), THRESHOLDS[task]) is not None:
                     process.send_signal(signal.SIGINT)     # the bringup stops the graph; the learner checkpoints
                     stopped_early = True
@@ -153,13 +154,18 @@ def run_one(task, algo, seed, episodes, out_dir, extra_params, stop_at_threshold
         finally:
             with RUNNING_LOCK:
                 RUNNING.discard(process)
+            # Every call's wall time, also a stopped one's: a run resumed across calls reports their sum.
+            with open(run_dir / 'calls.jsonl', 'a') as calls:
+                calls.write(json.dumps({'started': time.strftime('%Y-%m-%dT%H:%M:%S', time.localtime(time.time() - (
+                    time.monotonic() - started))), 'wall_minutes': round((time.monotonic() - started) / 60, 2),
+                    'episodes_at_end': len(read_records(run_dir))}) + '\n')
         if STOPPING.is_set():
             raise KeyboardInterrupt(f'{task}-{algo}-s{seed} was stopped')
-    wall = time.monotonic() - started
     records = read_records(run_dir)
+    calls = [json.loads(line) for line in (run_dir / 'calls.jsonl').read_text().splitlines() if line.strip()]
     result = {'task': task, 'algorithm': algo, 'seed': seed, 'exit_code': process.returncode,
               'episodes_asked': episodes, 'episodes': len(records), 'stopped_at_threshold': stopped_early,
-              'wall_minutes': round(wall / 60, 2),
+              'wall_minutes': round(sum(c['wall_minutes'] for c in calls), 2), 'calls': len(calls),
               'practice_minutes': round(sum(r['steps'] for r in records) / 20.0 / 60.0, 2),
               'minutes_to_threshold': minutes_to_threshold(records, THRESHOLDS[task]),
               'threshold': THRESHOLDS[task], 'summary': run_summary(records, episode_length()),

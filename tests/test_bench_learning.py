@@ -55,3 +55,25 @@ def test_the_task_plot_draws_the_runs_that_have_episodes(tmp_path):
     path = learning.plot_task(tmp_path, 'turn', 0, ['redq', 'td3'])      # td3 has no run: left out
     assert path == tmp_path / 'turn-s0.png' and path.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
     assert learning.plot_task(tmp_path, 'walk', 0, ['redq']) is None
+
+
+def test_a_run_resumed_over_two_calls_reports_their_wall_time_together(tmp_path, monkeypatch):
+    """run_one with the graph replaced by a process that appends one full-length episode per call."""
+    import json
+    import subprocess
+    run_dir = tmp_path / 'turn-redq-s0'
+    episode = json.dumps({**record(-500.0), 'warmup': True, 'reason': 'time_limit'})
+    real_popen = subprocess.Popen
+
+    def fake_graph(command, **kwargs):
+        run_dir.mkdir(exist_ok=True)
+        script = f"open({str(run_dir / 'episodes.jsonl')!r}, 'a').write({episode!r} + '\\n')"
+        return real_popen([sys.executable, '-c', script], **kwargs)
+    monkeypatch.setattr(learning.subprocess, 'Popen', fake_graph)
+    monkeypatch.setattr(learning, 'POLL_S', 0.05)
+    first = learning.run_one('turn', 'redq', 0, 2, tmp_path, [])
+    assert first['episodes'] == 1 and first['calls'] == 1
+    second = learning.run_one('turn', 'redq', 0, 2, tmp_path, [])     # not finished: goes on
+    assert second['episodes'] == 2 and second['calls'] == 2
+    assert second['wall_minutes'] >= first['wall_minutes']
+    assert learning.run_one('turn', 'redq', 0, 2, tmp_path, [])['calls'] == 2   # finished: not run again
