@@ -138,7 +138,7 @@ def run_one(task, algo, seed, episodes, out_dir, extra_params, stop_at_threshold
         env['ROS_DOMAIN_ID'] = str(domain_id)
     if STOPPING.is_set():
         raise KeyboardInterrupt('stopping')
-    started = time.monotonic()
+    started, started_at = time.monotonic(), time.strftime('%Y-%m-%dT%H:%M:%S')
     with open(out_dir / f'{task}-{algo}-s{seed}.log', 'a') as log:
         process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env)
         with RUNNING_LOCK:
@@ -156,9 +156,8 @@ def run_one(task, algo, seed, episodes, out_dir, extra_params, stop_at_threshold
                 RUNNING.discard(process)
             # Every call's wall time, also a stopped one's: a run resumed across calls reports their sum.
             with open(run_dir / 'calls.jsonl', 'a') as calls:
-                calls.write(json.dumps({'started': time.strftime('%Y-%m-%dT%H:%M:%S', time.localtime(time.time() - (
-                    time.monotonic() - started))), 'wall_minutes': round((time.monotonic() - started) / 60, 2),
-                    'episodes_at_end': len(read_records(run_dir))}) + '\n')
+                calls.write(json.dumps({'started': started_at, 'wall_minutes': round((time.monotonic() - started) / 60, 2),
+                                        'episodes_at_end': len(read_records(run_dir))}) + '\n')
         if STOPPING.is_set():
             raise KeyboardInterrupt(f'{task}-{algo}-s{seed} was stopped')
     records = read_records(run_dir)
@@ -183,13 +182,12 @@ def plot_task(out_dir, task, seed, algos):
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
     length = episode_length()
+    runs = {algo: read_records(out_dir / f'{task}-{algo}-s{seed}') for algo in algos}
+    runs = {algo: records for algo, records in runs.items() if records}
+    if not runs:
+        return None
     fig, ax = plt.subplots(figsize=(8, 4.5), dpi=100)
-    plotted = False
-    for algo in algos:
-        records = read_records(out_dir / f'{task}-{algo}-s{seed}')
-        if not records:
-            continue
-        plotted = True
+    for algo, records in runs.items():
         minutes = np.cumsum([r['steps'] for r in records]) / 20.0 / 60.0
         returns = np.array([full_length_return(r, length) for r in records])
         line, = ax.plot(minutes, returns, '.', alpha=0.45)
@@ -199,16 +197,11 @@ def plot_task(out_dir, task, seed, algos):
         reached = minutes_to_threshold(records, THRESHOLDS[task], length=length)
         if reached is not None:
             ax.axvline(reached, color=line.get_color(), ls=':', lw=1)
-    if not plotted:
-        plt.close(fig)
-        return None
-    warmup_minutes = sum(r['steps'] for r in read_records(out_dir / f'{task}-{algos[0]}-s{seed}')
-                         if r.get('warmup')) / 20.0 / 60.0
+    warmup_minutes = sum(r['steps'] for r in next(iter(runs.values())) if r.get('warmup')) / 20.0 / 60.0
     if warmup_minutes:
         ax.axvspan(0, warmup_minutes, color='0.9', label='random warm-up')
     ax.axhline(THRESHOLDS[task], color='k', ls='--', lw=1, label=f'threshold {THRESHOLDS[task]:g}')
-    lows = [np.percentile([full_length_return(r, length) for r in read_records(out_dir / f'{task}-{a}-s{seed}')], 5)
-            for a in algos if read_records(out_dir / f'{task}-{a}-s{seed}')]
+    lows = [np.percentile([full_length_return(r, length) for r in records], 5) for records in runs.values()]
     ax.set_ylim(bottom=min(lows + [THRESHOLDS[task]]) - 0.1 * abs(THRESHOLDS[task]))   # a flip's charge off the chart
     ax.set_xlabel('practice (minutes at 20 Hz)')
     ax.set_ylabel('episode return (full length)')
