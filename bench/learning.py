@@ -215,6 +215,45 @@ def plot_task(out_dir, task, seed, algos):
     return path
 
 
+def _number(value):
+    """3 significant figures with a typographic minus, as docs/BENCHMARKS.md writes them."""
+    return '—' if value is None else f'{value:.3g}'.replace('-', '−')
+
+
+def results_markdown(runs):
+    """docs/BENCHMARKS.md's two results tables from the runs' results: one row per run, then per task and
+    algorithm the seeds' minutes to the threshold and their median (over the seeds that reached it)."""
+    rows = ['| task | algorithm | seed | episodes | practice (min) | warm-up mean return | learned, median '
+            '(full-length returns) | learned, best | last 3, mean | minutes to threshold | action values beyond '
+            '±0.95, learned episodes | how episodes ended |', '|' + '---|' * 12]
+    finished = [r for r in runs if not r.get('not_run')]
+    tasks = list(dict.fromkeys(r['task'] for r in finished))
+    algos = list(dict.fromkeys(r['algorithm'] for r in finished))
+    finished.sort(key=lambda r: (tasks.index(r['task']), algos.index(r['algorithm']), r['seed']))
+    for r in finished:
+        s = r['summary']
+        reached = r['minutes_to_threshold']
+        saturation = ('—' if s['learned_saturation_median'] is None else
+                      f"median {100 * s['learned_saturation_median']:.0f} %, max {100 * s['learned_saturation_max']:.0f} %")
+        rows.append('| ' + ' | '.join([
+            r['task'], r['algorithm'], str(r['seed']),
+            f"{s['warmup_episodes'] + s['learned_episodes']} ({s['warmup_episodes']} warm-up)",
+            f"{r['practice_minutes']:.2f}", _number(s['warmup_mean_return']), _number(s['learned_median_return']),
+            _number(s['learned_best_return']), _number(s['last3_mean_return']),
+            f"**{reached:.2f}** ({_number(r['threshold'])})" if reached is not None else 'not reached',
+            saturation, ', '.join(f'{reason} {n}' for reason, n in s['episode_ends'].items())]) + ' |')
+    rows += ['', '| task | algorithm | seeds run | seeds reaching the threshold | minutes to threshold, by seed '
+             '| median of those reaching it |', '|' + '---|' * 6]
+    for task, algo in dict.fromkeys((r['task'], r['algorithm']) for r in finished):
+        own = [r for r in finished if r['task'] == task and r['algorithm'] == algo]
+        minutes = [r['minutes_to_threshold'] for r in own if r['minutes_to_threshold'] is not None]
+        by_seed = ', '.join(f"s{r['seed']}: " + (f"{r['minutes_to_threshold']:.2f}" if r['minutes_to_threshold']
+                                                   is not None else 'not reached') for r in own)
+        rows.append(f'| {task} | {algo} | {len(own)} | {len(minutes)} | {by_seed} | '
+                    + (f'**{np.median(minutes):.2f}**' if minutes else '—') + ' |')
+    return '\n'.join(rows) + '\n'
+
+
 def stop_on_signal(signum, frame):
     raise KeyboardInterrupt(f'signal {signum}')
 
@@ -304,9 +343,12 @@ def main():
                 'median_minutes_to_threshold': float(np.median([m for m in reached if m is not None]))
                 if any(m is not None for m in reached) else None}
     plots = [plot_task(args.out, task, seed, args.algos) for task in args.tasks for seed in args.seeds]
+    tables = args.out / 'results.md'      # the tables docs/BENCHMARKS.md shows, from the runs' results
+    tables.write_text(results_markdown(runs))
     print(json.dumps({'bench': 'learning', 'date': time.strftime('%Y-%m-%d'), 'machine': platform.node(),
                       'cpus': os.cpu_count(), 'episodes_per_run': args.episodes, 'window': WINDOW,
-                      'summary': summary, 'plots': [str(p) for p in plots if p], 'runs': runs}))
+                      'summary': summary, 'plots': [str(p) for p in plots if p], 'tables': str(tables),
+                      'runs': runs}))
 
 
 if __name__ == '__main__':

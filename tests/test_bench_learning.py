@@ -77,3 +77,23 @@ def test_a_run_resumed_over_two_calls_reports_their_wall_time_together(tmp_path,
     assert second['episodes'] == 2 and second['calls'] == 2
     assert second['wall_minutes'] >= first['wall_minutes']
     assert learning.run_one('turn', 'redq', 0, 2, tmp_path, [])['calls'] == 2   # finished: not run again
+
+
+def test_the_results_tables_list_each_run_and_the_median_over_the_seeds_that_reached_the_threshold():
+    def result(task, algo, seed, minutes):
+        return {'task': task, 'algorithm': algo, 'seed': seed, 'minutes_to_threshold': minutes,
+                'threshold': learning.THRESHOLDS[task], 'practice_minutes': 5.0,
+                'summary': {'warmup_episodes': 10, 'learned_episodes': 20, 'warmup_mean_return': -0.0107,
+                            'learned_median_return': -0.0078, 'learned_best_return': -0.0064,
+                            'last3_mean_return': -0.0066, 'learned_saturation_median': 0.02,
+                            'learned_saturation_max': 0.11, 'episode_ends': {'time_limit': 28, 'left_arena': 2}}}
+    runs = [result('stand', 'redq', 1, 5.28), result('stand', 'td3', 0, None), result('stand', 'redq', 0, 5.92),
+            result('stand', 'redq', 2, None), {'task': 'turn', 'algorithm': 'redq', 'seed': 0, 'not_run': True}]
+    lines = learning.results_markdown(runs).splitlines()
+    run_rows = [line for line in lines if line.startswith('| stand |') and '(10 warm-up)' in line]
+    assert [row.split(' | ')[1:3] for row in run_rows] == [['redq', '0'], ['redq', '1'], ['redq', '2'], ['td3', '0']]
+    assert '| **5.92** (−0.007) | median 2 %, max 11 % | time_limit 28, left_arena 2 |' in run_rows[0]
+    assert '| −0.0107 | −0.0078 |' in run_rows[0] and 'not reached' in run_rows[2]
+    assert '| stand | redq | 3 | 2 | s0: 5.92, s1: 5.28, s2: not reached | **5.60** |' in lines
+    assert '| stand | td3 | 1 | 0 | s0: not reached | — |' in lines
+    assert not any(line.startswith('| turn |') for line in lines)        # not run: no row
