@@ -35,7 +35,7 @@ class ScriptedRobot:
     def wait(self, predicate, timeout=20.0):
         return spin_until(self.executor, predicate, timeout)
 
-    def observe(self, z=0.12):
+    def observe(self, z=0.12, joint_names=robot_spec.JOINT_NAMES):
         """Publish one step's pose, twist and joint states; return its stamp."""
         self.time += 0.05
         stamp = rclpy.time.Time(seconds=self.time).to_msg()
@@ -44,7 +44,7 @@ class ScriptedRobot:
         pose.pose.position.x, pose.pose.position.z, pose.pose.orientation.w = 0.3, z, 1.0
         twist = TwistStamped()
         twist.header = pose.header
-        joints = JointState(name=list(robot_spec.JOINT_NAMES), position=list(robot_spec.NEUTRAL_POSE),
+        joints = JointState(name=list(joint_names), position=list(robot_spec.NEUTRAL_POSE),
                             velocity=[0.0] * 8)
         joints.header.stamp = stamp
         for publisher, message in ((self.pose_pub, pose), (self.twist_pub, twist), (self.joints_pub, joints)):
@@ -112,6 +112,70 @@ def test_learner_acts_each_step_and_closes_an_episode_that_lost_tracking(robot):
     newest = sorted((run_dir / 'checkpoints').glob('ckpt_*'))[-1]
     with np.load(newest / 'replay_buffer.npz') as saved:
         assert saved['rewards'][:7] == pytest.approx([-10.0] * 7)
+
+
+def test_bad_observations_never_reach_a_command_and_a_bad_last_one_still_ends_the_episode(robot):
+    scripted, proc, run_dir = robot
+    for k in range(3):
+        scripted.step(0, k, scripted.observe())
+        assert scripted.wait(lambda: len(scripted.commands) == k + 1, timeout=5), f'no command for step {k}'
+    # joint_states without ankle_4 (and so 8 positions for 7 names) is rejected, not a crash; the
+    # step is later than the last good joint_states' tolerance, so it has no observation.
+    scripted.time += 0.2
+    scripted.step(0, 3, scripted.observe(joint_names=robot_spec.JOINT_NAMES[:-1]))
+    scripted.wait(lambda: False, timeout=1.0)
+    assert len(scripted.commands) == 3 and proc.poll() is None
+    # The episode's last step observes a NaN height: nothing is acted on, but the episode ends.
+    scripted.step(0, 4, scripted.observe(z=float('nan')), truncated=True, reason='time_limit')
+    assert scripted.wait(lambda: scripted.requests[-1] == 1, timeout=30), proc.log_path.read_text()
+    assert len(scripted.commands) == 3
+    log = proc.log_path.read_text()
+    assert 'ignoring joint_states: no ankle_4 in name' in log
+    assert 'step 4: observation has non-finite values' in log
+    records = [json.loads(line) for line in (run_dir / 'episodes.jsonl').read_text().splitlines()]
+    assert [(r['episode'], r['reason']) for r in records] == [(0, 'time_limit')]
+
+
+def test_a_run_stopped_while_training_makes_that_rounds_updates_when_it_resumes(
+        rclpy_context, node_processes, tmp_path):
+    from rl_agents import make_agent
+    from rl_agents.checkpoint import save_checkpoint
+    from rl_agents.learning_curve import append_episode
+    from rl_agents.replay_buffer import ReplayBuffer
+    # What a learner stopped halfway through the training round after episode 0 leaves behind: the
+    # checkpoint taken before the round (episode 1 next, 7 updates pending), and the records of
+    # episode 0 and of an episode 1 written after that checkpoint (a crash before its own checkpoint).
+    run_dir = tmp_path / 'run'
+    agent = make_agent('td3', 29 * 4, 8, {'hidden_sizes': [16, 16], 'batch_size': 2})
+    buffer = ReplayBuffer((29 * 4,), 8, 200_000, seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(6):
+        buffer.add(rng.normal(size=29 * 4), rng.uniform(-1, 1, 8), -0.01, rng.normal(size=29 * 4), False)
+    save_checkpoint(run_dir, agent, buffer, {'episode': 1, 'env_steps': 6, 'pending_updates': 7})
+    for episode in (0, 1):
+        append_episode(run_dir, {'episode': episode, 'return': -0.06, 'steps': 6, 'reason': 'time_limit',
+                                 'terminated': False, 'warmup': episode == 0})
+
+    scripted, proc = None, None
+    try:
+        proc = node_processes.start(
+            'rl_agents', 'learner', '-p', 'algorithm:=td3', '-p', 'episodes:=3', '-p', 'warmup_episodes:=1',
+            '-p', f'run_dir:={run_dir}', '-p', 'hyperparameters:="{hidden_sizes: [16, 16], batch_size: 2}"',
+            namespace='/realant')
+        node = rclpy.create_node('scripted_robot', context=rclpy_context)
+        executor = SingleThreadedExecutor(context=rclpy_context)
+        executor.add_node(node)
+        scripted = ScriptedRobot(node, executor)
+        assert scripted.wait(lambda: scripted.requests and scripted.requests[-1] == 1, timeout=60), \
+            proc.log_path.read_text()
+        counters = json.loads((sorted((run_dir / 'checkpoints').glob('ckpt_*'))[-1] / 'counters.json').read_text())
+        assert counters['agent_updates'] == 7 and counters['pending_updates'] == 0 and counters['episode'] == 1
+        assert [json.loads(line)['episode'] for line in (run_dir / 'episodes.jsonl').read_text().splitlines()] == [0]
+        log = proc.log_path.read_text()
+        assert 'making its 7 updates again' in log and '1 episode record(s) newer than the checkpoint' in log
+    finally:
+        if scripted is not None:
+            scripted.node.destroy_node()
 
 
 def test_action_history_and_n_step_returns_shape_what_is_stored(rclpy_context, node_processes, tmp_path):

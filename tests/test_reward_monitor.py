@@ -134,6 +134,22 @@ def test_poses_that_stop_arriving_end_the_episode(monitor):
     assert last.episode_return == pytest.approx(sum(s.reward for s in steps))
 
 
+def test_non_finite_poses_are_ignored_and_when_they_persist_end_the_episode_as_lost_tracking(monitor):
+    fake, proc = monitor
+    fake.request(0)
+    assert run_until(fake, lambda: len(fake.episode(0)) >= 3)
+    steps_before = len(fake.episode(0))
+    assert run_until(fake, lambda: any(s.done for s in fake.episode(0)), timeout=3, z=float('nan'))
+    steps = fake.episode(0)
+    last = steps[-1]
+    assert last.terminated and last.reason == 'tracking_lost'
+    assert len(steps) == steps_before + 1                       # no step was made of a NaN pose
+    assert all(math.isfinite(s.reward) for s in steps)
+    assert proc.poll() is None
+    fake.request(1)                                             # and the monitor goes on
+    assert run_until(fake, lambda: len(fake.episode(1)) >= 2)
+
+
 def test_leaving_the_arena_truncates(monitor):
     fake, _ = monitor
     fake.request(0)

@@ -24,6 +24,7 @@ from std_msgs.msg import Float64MultiArray
 
 from graph_common import transforms as tf
 from graph_common.stamped_buffer import StampedBuffer
+from graph_common.throttled_log import ThrottledLog
 from realant_bringup import robot_spec, tasks
 from realant_bringup.joint_commands import joint_command_message
 
@@ -41,6 +42,18 @@ def frame_vector(pose: PoseStamped, twist: TwistStamped, joints: JointState) -> 
     return np.array([v.x, v.y, v.z, p.z, w.x, w.y, w.z,
                      *[math.sin(a) for a in angles], *[math.cos(a) for a in angles],
                      *positions, *velocities], dtype=np.float64)
+
+
+def joint_state_problem(joints: JointState) -> str:
+    """What makes a joint_states message unusable for an observation ('' if nothing)."""
+    missing = [name for name in robot_spec.JOINT_NAMES if name not in joints.name]
+    if missing:
+        return f"no {', '.join(missing)} in name"
+    if len(joints.position) != len(joints.name):
+        return f'{len(joints.position)} positions for {len(joints.name)} names'
+    if len(joints.velocity) not in (0, len(joints.name)):
+        return f'{len(joints.velocity)} velocities for {len(joints.name)} names'
+    return ''
 
 
 def action_to_joint_targets(action) -> np.ndarray:
@@ -67,7 +80,15 @@ class RealAntObservationSpec:
         reliable = QoSProfile(depth=50)
         node.create_subscription(PoseStamped, 'pose', self.poses.add, reliable)
         node.create_subscription(TwistStamped, 'twist', self.twists.add, reliable)
-        node.create_subscription(JointState, 'joint_states', self.joints.add, reliable)
+        log = ThrottledLog(node.get_logger())
+
+        def on_joint_states(message):
+            problem = joint_state_problem(message)
+            if problem:
+                log.error(f'ignoring joint_states: {problem}')
+            else:
+                self.joints.add(message)
+        node.create_subscription(JointState, 'joint_states', on_joint_states, reliable)
 
     def reset(self):
         """A new episode: forget the frames of the last one."""

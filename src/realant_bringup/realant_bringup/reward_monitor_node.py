@@ -27,8 +27,10 @@ neutral pose; on the real robot this is where a standup pose goes); with
 flipped, left the arena or was lost to the camera is also put back (before
 every episode with `put_back_every_episode`, so each starts at the same
 place). If poses stop arriving mid-episode, the episode
-ends ('tracking_lost') and the robot is held still instead of acting on
-stale data.
+ends ('tracking_lost') and the servos are commanded to the neutral pose
+instead of acting on stale data. A pose or twist with a NaN or infinite
+value is rejected with a logged error, as if it had not arrived (so poses
+that stay broken end the episode the same way).
 """
 import math
 
@@ -44,6 +46,7 @@ from graph_common.episode_status import EpisodeStep
 from graph_common.parameters import described
 from graph_common.spinning import run_node
 from graph_common.stamped_buffer import StampedBuffer, stamp_to_ns
+from graph_common.throttled_log import ThrottledLog
 from realant_bringup import robot_spec, tasks
 from realant_bringup.joint_commands import joint_command_message
 
@@ -103,6 +106,7 @@ class RewardMonitor(Node):
 
         reliable = QoSProfile(depth=50)
         latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.log = ThrottledLog(self.get_logger())
         self.poses = StampedBuffer()
         self.status_pub = self.create_publisher(DiagnosticArray, 'episode_status', reliable)
         self.command_pub = self.create_publisher(Float64MultiArray, 'joint_commands', reliable)
@@ -128,6 +132,10 @@ class RewardMonitor(Node):
         self.requested_episode = msg.data
 
     def _on_pose(self, msg: PoseStamped):
+        p, o = msg.pose.position, msg.pose.orientation
+        if not np.all(np.isfinite([p.x, p.y, p.z, o.x, o.y, o.z, o.w])):
+            self.log.error('ignoring a pose with non-finite values')
+            return
         self.poses.add(msg)
         self.last_pose_clock_ns = self.get_clock().now().nanoseconds
 
@@ -138,6 +146,10 @@ class RewardMonitor(Node):
         stamp = stamp_to_ns(twist.header.stamp)
         pose = self.poses.exact(stamp)
         if pose is None:
+            return
+        v, w = twist.twist.linear, twist.twist.angular
+        if not np.all(np.isfinite([v.x, v.y, v.z, w.x, w.y, w.z])):
+            self.log.error('ignoring a twist with non-finite values: no step at its stamp')
             return
         if self.last_step_ns is not None and stamp - self.last_step_ns < 0.9 * self.period_ns:
             return   # the camera runs faster than the control rate: one step per control period

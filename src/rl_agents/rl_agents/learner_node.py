@@ -19,8 +19,10 @@ critics' noise; returns are logged and plotted unscaled.
 Between episodes, while the robot stands idle (the anchors' scheme; training
 at an update-to-data ratio of 20 cannot keep pace with 20 Hz on a CPU), it
 makes `utd_ratio × steps` updates, logs to TensorBoard, and saves a
-checkpoint (agent, replay buffer, counters, RNG states) so a crash or
-Ctrl-C loses at most the episode in progress. Then it asks the monitor for
+checkpoint (agent, replay buffer, counters, RNG states) before and after
+them, so a crash or Ctrl-C loses at most the episode in progress: a run
+stopped while training resumes by making that round's updates again, from
+the state before them. Then it asks the monitor for
 the next episode on `learner/next_episode` (std_msgs/Int64, transient local;
 -1 while busy). After `episodes` episodes it writes the learning curve PNG,
 prints a summary and exits.
@@ -48,7 +50,7 @@ from graph_common.stamped_buffer import stamp_to_ns
 from graph_common.throttled_log import ThrottledLog
 from rl_agents import make_agent
 from rl_agents.checkpoint import load_latest, save_checkpoint, seed_everything
-from rl_agents.learning_curve import append_episode, plot_learning_curve, read_episodes
+from rl_agents.learning_curve import append_episode, keep_episodes, plot_learning_curve, read_episodes
 from rl_agents.n_step import NStepReturns
 from rl_agents.replay_buffer import ReplayBuffer
 
@@ -118,12 +120,17 @@ class Learner(Node):
                                 device=get('device') or None)
         self.buffer = ReplayBuffer((obs_dim,), self.spec.action_dim, get('buffer_capacity'), seed=get('seed'))
         self.returns = NStepReturns(self.agent.config.n_step, self.agent.config.gamma)
-        self.counters = {'episode': 0, 'env_steps': 0}
+        # pending_updates: the updates of the training round after the last episode, until they are done.
+        self.counters = {'episode': 0, 'env_steps': 0, 'pending_updates': 0}
         checkpoint = load_latest(self.run_dir)
         if checkpoint is not None:
-            self.counters = checkpoint.restore(self.agent, self.buffer)
+            self.counters.update(checkpoint.restore(self.agent, self.buffer))
             self.get_logger().info(f'resumed from {checkpoint.path}: episode {self.counters["episode"]}, '
                                    f'{len(self.buffer)} transitions, {self.agent.num_updates} updates')
+        dropped = keep_episodes(self.run_dir, self.counters['episode'])
+        if dropped:
+            self.get_logger().warn(f'{dropped} episode record(s) newer than the checkpoint dropped: '
+                                   'those episodes run again')
         from torch.utils.tensorboard import SummaryWriter
         self.tensorboard = SummaryWriter(str(self.run_dir / 'tensorboard'))
 
@@ -146,6 +153,8 @@ class Learner(Node):
         self.done = False
         self.progress = tqdm(total=self.episodes, initial=min(self.counters['episode'], self.episodes),
                              desc=f'{self.algorithm} episodes', unit='ep', dynamic_ncols=True)
+        if self.counters['pending_updates']:
+            self._resume_training()
         self._ask_for_episode()
 
     # --- the control loop ---
@@ -168,19 +177,18 @@ class Learner(Node):
             return
         stamp, step, deadline = self.pending
         observation = self.spec.observation(stamp)
-        if observation is None:
-            if time.monotonic() > deadline:
-                self.pending = None
-                if step.done:
-                    self._end_without_observation(step)
-                    return
-                self.skipped_steps += 1
-                self.log.warn(f'step {step.step}: observation incomplete after 0.25 s; the last command stands')
+        if observation is None and time.monotonic() <= deadline:
             return
         self.pending = None
-        if not np.all(np.isfinite(observation)):
-            self.skipped_steps += 1
-            self.log.error(f'step {step.step}: observation has non-finite values; not acted on, not stored')
+        if observation is None or not np.all(np.isfinite(observation)):
+            if observation is None:
+                self.log.warn(f'step {step.step}: observation incomplete after 0.25 s; the last command stands')
+            else:
+                self.log.error(f'step {step.step}: observation has non-finite values; not acted on, not stored')
+            if step.done:
+                self._end_without_observation(step)    # the episode still ends, or the monitor waits forever
+            else:
+                self.skipped_steps += 1
             return
         self._step(np.concatenate([observation, self.past_actions.ravel()]), step)
 
@@ -246,25 +254,44 @@ class Learner(Node):
                   # A policy stuck in the corners of the action cube (uniform random actions: 0.05).
                   'saturated_action_fraction': round(saturated_fraction(self.episode_actions), 4)}
         append_episode(self.run_dir, record)
-        # The episode's transitions are safe on disk before training starts: a crash or Ctrl-C
-        # during training loses at most those updates, never the practice.
+        # The episode's transitions are safe on disk before training starts, with the updates still
+        # to make: a crash or Ctrl-C during training loses at most those, and a resumed run makes them.
+        self.counters['pending_updates'] = updates
         save_checkpoint(self.run_dir, self.agent, self.buffer, self.counters)
-        started = time.perf_counter()
-        metrics = self._train(updates) if updates else {}
-        seconds = time.perf_counter() - started
+        metrics, rate = self._train_pending()
         if not rclpy.ok():
             return   # interrupted while training
-        if updates:
-            save_checkpoint(self.run_dir, self.agent, self.buffer, self.counters)
-        self._log_tensorboard(record, metrics, updates / seconds if seconds > 0 else 0.0)
+        self._log_tensorboard(record, metrics, rate)
         self.progress.update(1)
         self.progress.set_postfix_str(f'return {step.episode_return:.3f} | steps {self.episode_steps} | '
-                                      f'{updates / seconds if seconds else 0:.0f} updates/s', refresh=True)
+                                      f'{rate:.0f} updates/s', refresh=True)
         self.previous, self.episode_steps, self.episode_actions = None, 0, []
         self.past_actions[:] = 0.0
         self.returns.clear()    # a truncation without an observation leaves windows that cannot be closed
         self.spec.reset()
         self._ask_for_episode()
+
+    def _train_pending(self):
+        """Make the pending updates, then checkpoint; (last metrics, updates per second)."""
+        updates = self.counters['pending_updates']
+        if not updates:
+            return {}, 0.0
+        started = time.perf_counter()
+        metrics = self._train(updates)
+        seconds = time.perf_counter() - started
+        if rclpy.ok():      # not stopped halfway: the round is done
+            self.counters['pending_updates'] = 0
+            save_checkpoint(self.run_dir, self.agent, self.buffer, self.counters)
+        return metrics, updates / seconds if seconds > 0 else 0.0
+
+    def _resume_training(self):
+        """The run was stopped while training after its last episode: make that round's updates now."""
+        self.next_episode_pub.publish(Int64(data=-1))
+        self.get_logger().info(f'the last run stopped while training: making its '
+                               f'{self.counters["pending_updates"]} updates again')
+        metrics, _ = self._train_pending()
+        for key, value in metrics.items():
+            self.tensorboard.add_scalar(f'train/{key}', value, self.counters['env_steps'])
 
     def _train(self, updates):
         """`updates` gradient steps in chunks, with a progress bar; stops early on shutdown."""

@@ -24,6 +24,22 @@ def read_episodes(run_dir) -> list:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
+def keep_episodes(run_dir, count: int) -> int:
+    """Keep the records of episodes 0 .. count-1 only; return how many later ones were dropped.
+
+    A resumed run calls this with its checkpoint's episode count: a record written after the last
+    checkpoint belongs to an episode that runs again.
+    """
+    episodes = read_episodes(run_dir)
+    kept = [e for e in episodes if e['episode'] < count]
+    if len(kept) < len(episodes):
+        path = Path(run_dir) / EPISODES_FILE
+        tmp = path.with_suffix('.tmp')
+        tmp.write_text(''.join(json.dumps(e) + '\n' for e in kept))
+        tmp.replace(path)
+    return len(episodes) - len(kept)
+
+
 def plot_learning_curve(run_dir, title: str, control_rate_hz: float) -> Path:
     """Write run_dir/learning_curve.png: return of each episode over minutes of practice."""
     episodes = read_episodes(run_dir)
