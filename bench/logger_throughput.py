@@ -1,6 +1,8 @@
 """How much the episode logger records: 640×480 rgb8 camera frames plus small topics, into MCAP.
 
-Run:  tools/with_env python bench/logger_throughput.py [--seconds 15]
+Run:  tools/with_env python bench/logger_throughput.py [--seconds 15] [--width 640 --height 480 --rate 30]
+
+(The real robot's camera config, realant_real_train.yaml: --width 1280 --height 720 --rate 60.)
 
 It starts the episode logger as its own process (exactly as a user does,
 through ros2run) on a private ROS domain, and this process publishes, over
@@ -53,7 +55,7 @@ from sensor_msgs.msg import Image, JointState
 from tqdm import tqdm
 
 NAMESPACE = '/bench'
-WIDTH, HEIGHT = 640, 480
+DEFAULT_WIDTH, DEFAULT_HEIGHT = 640, 480
 DEFAULT_RATE_HZ = 30.0
 LOCK_DIR = Path('/tmp/rlrobot_ros_domains')   # shared with tests/conftest.py: no two users of one domain
 RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
@@ -84,7 +86,7 @@ def status_message(episode, step, phase):
 class Publisher:
     """The camera-plus-state stream, and a listener for the logger's /diagnostics."""
 
-    def __init__(self, context):
+    def __init__(self, context, width, height):
         self.node = rclpy.create_node('bench_publisher', namespace=NAMESPACE, context=context)
         self.images = self.node.create_publisher(Image, 'camera/image_raw', qos_profile_sensor_data)
         self.joints = self.node.create_publisher(JointState, 'joint_states', RELIABLE)
@@ -100,9 +102,9 @@ class Publisher:
         # Noise frames (incompressible: the worst case for the writer), built once.
         rng = np.random.default_rng(0)
         self.frames = []
-        for _ in range(8):  # 8 × 0.9 MB: no frame repeats within one 4 MiB chunk
-            frame = Image(height=HEIGHT, width=WIDTH, encoding='rgb8', step=WIDTH * 3)
-            frame.data = rng.integers(0, 256, WIDTH * HEIGHT * 3, dtype=np.uint8).tobytes()
+        for _ in range(8):  # 8 frames of 0.9 MB or more: none repeats within one 4 MiB chunk
+            frame = Image(height=height, width=width, encoding='rgb8', step=width * 3)
+            frame.data = rng.integers(0, 256, width * height * 3, dtype=np.uint8).tobytes()
             self.frames.append(frame)
         self.joint_state = JointState(name=[f'{j}_{i}' for i in range(1, 5) for j in ('hip', 'ankle')],
                                       position=[0.0] * 8, velocity=[0.0] * 8, effort=[0.0] * 8)
@@ -206,6 +208,9 @@ def phase_result(path, published, elapsed, rate_hz, diagnostics):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--seconds', type=float, default=15.0, help='duration of each phase')
+    parser.add_argument('--width', type=int, default=DEFAULT_WIDTH, help='camera frame width, pixels')
+    parser.add_argument('--height', type=int, default=DEFAULT_HEIGHT, help='camera frame height, pixels')
+    parser.add_argument('--rate', type=float, default=DEFAULT_RATE_HZ, help='camera rate of the first phase, Hz')
     parser.add_argument('--keep', action='store_true', help='keep the MCAP files (their folder is printed)')
     parser.add_argument('--fastdds-defaults', action='store_true',
                         help="run without the project's Fast DDS profile (default transports)")
@@ -228,11 +233,11 @@ def main():
     rclpy.init(context=context, domain_id=domain_id)
     publisher = None
     try:
-        publisher = Publisher(context)
+        publisher = Publisher(context, args.width, args.height)
         publisher.wait_for_logger()
         time.sleep(1.0)  # let discovery settle on both sides
         results = {}
-        for episode, (key, rate) in enumerate((('default_rate', DEFAULT_RATE_HZ), ('max_rate', None))):
+        for episode, (key, rate) in enumerate((('default_rate', args.rate), ('max_rate', None))):
             start = time.monotonic()
             published, elapsed = publisher.run_phase(episode, args.seconds, rate, key)
             path = output_dir / 'bench' / f'episode_{episode:04d}.mcap'
@@ -245,7 +250,8 @@ def main():
         os.killpg(logger.pid, signal.SIGINT)
         logger.wait(30)
         results.update({
-            'image': f'{WIDTH}x{HEIGHT} rgb8 ({WIDTH * HEIGHT * 3} B, noise)',
+            'image': f'{args.width}x{args.height} rgb8 ({args.width * args.height * 3} B, noise)',
+            'default_rate_hz': args.rate,
             'small_topics': ['joint_states', 'pose', 'twist', 'episode_status'],
             'fastdds_profile': os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE', 'none (Fast DDS defaults)'),
             'cpus': os.cpu_count(),

@@ -7,6 +7,7 @@ for three episodes, over real Fast DDS. It then reads the files back with the
 `mcap` reader (CRCs validated) and decodes them with mcap_ros2, the way any
 MCAP tool would: nothing here reuses the logger's own code to check it.
 """
+import json
 import os
 import signal
 import time
@@ -235,6 +236,7 @@ def test_logger_writes_one_finished_rosbag2_mcap_per_episode(node_processes, rcl
         record = metadata['episode']
         assert record['run_id'] == RUN_ID
         assert record['run_config'] == RUN_CONFIG
+        assert json.loads(record['parameter_files']) == {str(params_file): params_file.read_text()}
         assert record['episode'] == str(episode)
 
     # The latched estop sent before the logger started is in the first file.

@@ -82,6 +82,9 @@ def test_training_graph_logs_every_episode_and_resumes(ros_domain, tmp_path):
         assert len(done) == 1, f'{path.name}: one episode per file'
         episode = metadata['episode']
         assert int(episode['episode']) == index and episode['task'] == 'walk' and episode['algorithm'] == 'td3'
+        # The run's configuration travels in each file: the graph file as the nodes read it.
+        parameter_files = json.loads(episode['parameter_files'])
+        assert parameter_files[str(tmp_path / 'graph_2.yaml')] == (tmp_path / 'graph_2.yaml').read_text()
         assert float(episode['return']) == pytest.approx(float(dict((kv.key, kv.value)
                                                                     for kv in done[0].status[0].values)['return']))
     records = [json.loads(line) for line in (run / 'episodes.jsonl').read_text().splitlines()]

@@ -25,6 +25,10 @@ at episode boundaries:
   'episode' metadata record, then the file is finished and closed
   (graph_common.mcap_episode_writer has the details, file naming included).
   On shutdown the open file is finished as `episode_<NNNN>_partial.mcap`.
+- Each file's 'episode' metadata also holds the run's configuration: the
+  `run_config` parameter as given, and `parameter_files`, a JSON object
+  {path: text} of every `--params-file` the node was started with (under
+  the bringup: the graph file and the --param overrides).
 - The files go to `<output_dir>/<run_id>/`. Disk writes and compression run
   in a writer thread behind a bounded queue, so a slow disk drops (and
   counts) messages instead of stalling the executor; `/diagnostics` reports
@@ -37,6 +41,8 @@ starts with '_') only with `include_hidden_topics`.
 import datetime
 import functools
 import importlib
+import json
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -84,6 +90,19 @@ class Recording:
     msg_class: type
     qos: QoSProfile
     callback: object
+
+
+def parameter_files(argv) -> dict:
+    """{path: text} of each `--params-file` on this node's command line: the run's whole configuration
+    as the bringup starts a graph (graph file, then the --param overrides), stored in every episode file."""
+    files = {}
+    for flag, path in zip(argv, argv[1:]):
+        if flag == '--params-file':
+            try:
+                files[path] = Path(path).read_text()
+            except OSError as error:
+                files[path] = f'(unreadable: {error.strerror})'
+    return files
 
 
 def is_hidden(topic: str) -> bool:
@@ -153,6 +172,7 @@ class EpisodeLoggerNode(Node):
         self.run_dir = self.output_dir / self.run_id
         self.recorder = EpisodeRecorder(
             self.run_dir, self.run_id, self.get_parameter('run_config').value,
+            extra_metadata={'parameter_files': json.dumps(parameter_files(sys.argv))},
             max_queue_messages=int(self.get_parameter('queue_max_messages').value),
             max_queue_bytes=int(float(self.get_parameter('queue_max_megabytes').value) * 1e6),
             chunk_size=int(self.get_parameter('chunk_size').value),

@@ -201,13 +201,14 @@ class _Item:
 class EpisodeRecorder:
     """Owns the writer thread, the bounded queue and the episode files of one run folder."""
 
-    def __init__(self, run_dir, run_id: str, run_config: str = '', *,
+    def __init__(self, run_dir, run_id: str, run_config: str = '', *, extra_metadata: Optional[dict] = None,
                  max_queue_messages: int = 2000, max_queue_bytes: int = 256 * 1024 * 1024,
                  chunk_size: int = 4 * 1024 * 1024,
                  log_info: Callable[[str], None] = print, log_error: Callable[[str], None] = print):
         self.run_dir = Path(run_dir)
         self.run_id = run_id
         self.run_config = run_config
+        self.extra_metadata = {str(k): str(v) for k, v in (extra_metadata or {}).items()}
         self.max_queue_messages = max_queue_messages
         self.max_queue_bytes = max_queue_bytes
         self.chunk_size = chunk_size
@@ -402,6 +403,7 @@ class EpisodeRecorder:
             'start_time_ns': episode_file.first_log_time or 0,
             'end_time_ns': episode_file.last_log_time or 0,
             'recorded_at': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime()),
+            **self.extra_metadata,
         }
         if event is not None:
             values = dict(event.values)

@@ -31,6 +31,14 @@ bringup:
     task: stand
     max_steps: 200
     reset_duration_s: 2.0
+    # The task's targets and the arena (REP 103: m, rad, m/s; the arena frame is the floor board's):
+    stand_height: 0.12          # stand: target torso height
+    turn_target_yaw: 1.5707963267948966   # turn: target yaw, 90° to the left of the floor board's x axis
+    walk_direction: 0.0         # walk: direction to walk in (+x)
+    walk_speed_bound: 0.3       # walk: the worst step reward is minus this (what a termination is charged)
+    arena_min: [-0.05, -0.25]   # x, y bounds the torso must stay within (leaving is a truncation): set them
+    arena_max: [0.65, 0.25]     # to what YOUR camera sees of the floor at standing height, minus the board
+    pose_timeout_s: 0.5         # no pose this long mid-episode: tracking lost (a termination)
     # start_pose_deg: [0.0, 90.0, 0.0, 90.0, 0.0, 90.0, 0.0, 90.0]   # e.g. a standup pose after the neutral one
     # start_pose_duration_s: 1.0
     algorithm: redq

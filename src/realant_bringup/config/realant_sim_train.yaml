@@ -38,6 +38,14 @@ bringup:
     max_steps: 200              # 10 s at 20 Hz; the time limit is a truncation
     reset_duration_s: 1.0
     max_tilt_deg: 45.0          # flipped (a termination) beyond this roll or pitch
+    # The task's targets and the arena (REP 103: m, rad, m/s; the arena frame is the floor board's):
+    stand_height: 0.12          # stand: target torso height
+    turn_target_yaw: 1.5707963267948966   # turn: target yaw, 90° to the left of the floor board's x axis
+    walk_direction: 0.0         # walk: direction to walk in (+x)
+    walk_speed_bound: 0.3       # walk: the worst step reward is minus this (what a termination is charged)
+    arena_min: [-0.05, -0.25]   # x, y bounds the torso must stay within (leaving is a truncation); inside
+    arena_max: [0.65, 0.25]     # what the camera sees at standing height, with room for the torso board
+    pose_timeout_s: 0.5         # no pose this long mid-episode: tracking lost (a termination)
     termination_penalty: true   # a termination is charged the worst step reward of each step not run
     reset_service: /sim/realant/reset   # the simulated human who puts a flipped robot back
     put_back_every_episode: true        # ... and the robot back at the start before every episode (else it
