@@ -11,7 +11,7 @@ WITH_ENV := tools/with_env
 # Overrides for the main job (documented in README.md)
 TASK ?= stand
 ALGO ?= redq
-EPISODES ?= 20
+EPISODES ?= 40
 SEED ?= 0
 STARTED := $(shell date -u +%Y%m%dT%H%M%SZ)
 RUN_ID ?= $(STARTED)-$(TASK)-$(ALGO)-s$(SEED)

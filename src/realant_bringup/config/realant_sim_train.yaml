@@ -58,7 +58,7 @@ bringup:
     algorithm: redq
     observation_spec: realant_bringup.observation_spec:RealAntObservationSpec
     observation_frames: 4
-    episodes: 30
+    episodes: 40
     warmup_episodes: 10         # uniform random actions first (100 s of practice), as in the RealAnt experiments
     seed: 0
     run_dir: runs/latest
