@@ -40,8 +40,7 @@ run: $(STAMP_BUILD)
 	  --param reward_monitor:task:=$(TASK) --param reward_monitor:algorithm:=$(ALGO) \
 	  --param reward_monitor:seed:=$(SEED) --param learner:algorithm:=$(ALGO) \
 	  --param learner:episodes:=$(EPISODES) --param learner:seed:=$(SEED) \
-	  --param learner:run_dir:=runs/$(RUN_ID) --param episode_logger:run_id:=$(RUN_ID) \
-	  --param 'episode_logger:run_config:={"task": "$(TASK)", "algorithm": "$(ALGO)", "seed": $(SEED), "episodes": $(EPISODES)}'
+	  --param learner:run_dir:=runs/$(RUN_ID) --param episode_logger:run_id:=$(RUN_ID)
 
 demo: $(STAMP_BUILD)
 	$(WITH_ENV) ros2run graph_common bringup src/realant_bringup/config/realant_sim_demo.yaml --duration $(DEMO_SECONDS)

@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
+import yaml
 
 from conftest import spin_until
 
@@ -354,3 +355,17 @@ def test_a_bad_description_is_named_and_nothing_starts(fake_env, tmp_path, capsy
     assert bringup.main([str(graph_file), '--log-dir', str(tmp_path / 'logs')]) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / 'logs').exists()
+
+
+def test_param_overrides_go_to_a_file_read_after_the_graph_and_a_mapping_is_refused(tmp_path, capsys):
+    from graph_common import bringup
+
+    arguments = bringup.parse_arguments(['graph.yaml', '--param', 'learner:seed:=3',
+                                         '--param', 'learner:hyperparameters:="{batch_size: 8}"'])
+    path = bringup.write_overrides(arguments.param, tmp_path / 'overrides.yaml')
+    assert yaml.safe_load(path.read_text()) == {'/**/learner': {'ros__parameters': {
+        'seed': 3, 'hyperparameters': '{batch_size: 8}'}}}
+    # Unquoted, the mapping would reach rcl as nested parameter names no node declares: refused.
+    with pytest.raises(SystemExit):
+        bringup.parse_arguments(['graph.yaml', '--param', 'learner:hyperparameters:={batch_size: 8}'])
+    assert "the value is a mapping" in capsys.readouterr().err

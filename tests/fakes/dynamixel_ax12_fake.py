@@ -29,7 +29,7 @@ import time
 
 import numpy as np
 
-from fakes.pty_device import PseudoSerialDevice
+from sim_bridge.pty_device import PseudoSerialDevice
 from sim_bridge.ax12_servo import UNITS_PER_RAD, AX12Parameters
 
 BROADCAST_ID = 0xFE

@@ -1,132 +1,32 @@
-"""The RealAnt board's firmware (ant11_cmd_dxl on an OpenCM9.04), as a fake on a pseudo-terminal.
+"""The RealAnt board's firmware on a pseudo-terminal, with kinematic servos behind it, for driver tests.
 
-What the real firmware does, and so what this does, byte for byte:
-- it reads command lines ending in '\\n' and echoes each as
-  '- recv: <line>' (the line still has its '\\n', then println adds '\\r\\n');
-- `attach_servos` / `detach_servos` switch torque on all servos; `reset`
-  sets every goal to 512; `standup` sets hips (odd ids) to 512 and ankles
-  (even ids) to 224; anything else is read as `sN X` pairs (N 1-8; X taken
-  as Arduino's String.toInt does: leading digits, 0 if none) and sent to the
-  servos unchecked;
-- every 20 ms it prints
-  'meas <millis>\\t' + 8 present positions + 8 goals + 4 foot contacts (0)
-  + 8 temperatures, each value followed by '\\t', then '\\r\\n'.
+The protocol, byte for byte, is sim_bridge.realant_firmware's (the same one realant_sim speaks with
+the PyBullet model behind it). Here the servos are a goal register each that the servo moves to at
+the AX-12A's no-load speed (sim_bridge.ax12_servo's parameters) while torque is on; at power-up each
+goal equals its present position and torque is off.
 
-The servos behind it: a goal register per servo that the servo moves to, at
-the AX-12A's no-load speed (sim_bridge.ax12_servo's parameters), while torque
-is on; at power-up each goal equals its present position and torque is off.
-
-For tests: `drift_units_per_line` moves servos by whole units per 20 ms
-line regardless of torque (as if pushed), `temperatures` are what the meas lines report,
-`send_raw()` injects bytes, `cut_next_line()` sends only the first half of
-the next meas line (no line end, as when bytes are lost), `silent` stops
-all output and input handling, and unplug()/replug() (pty_device).
-`received_lines` keeps every complete line the driver sent, across replugs.
+For tests, besides the firmware's fault injection (send_raw, cut_next_line, silent, unplug/replug):
+`drift_units_per_line` moves servos by whole units per 20 ms line regardless of torque (as if
+pushed), and `temperatures` are what the meas lines report.
 """
-import time
-
 import numpy as np
 
-from fakes.pty_device import PseudoSerialDevice
 from sim_bridge.ax12_servo import UNITS_PER_RAD, AX12Parameters
+from sim_bridge.realant_firmware import RealAntFirmware
 
-NUM_SERVOS = 8
-LINE_PERIOD_S = 0.020
 MAX_SPEED_UNITS_S = AX12Parameters().no_load_speed * UNITS_PER_RAD
 
 
-def arduino_to_int(text: str) -> int:
-    """String.toInt(): optional sign and leading digits after leading whitespace; 0 if there are none."""
-    text = text.lstrip()
-    digits = ''
-    for index, char in enumerate(text):
-        if char.isdigit() or (index == 0 and char in '+-'):
-            digits += char
-        else:
-            break
-    try:
-        return int(digits)
-    except ValueError:
-        return 0
-
-
-class RealAntFirmwareFake(PseudoSerialDevice):
+class RealAntFirmwareFake(RealAntFirmware):
 
     def __init__(self, link_path, initial_units=None, temperatures=None):
-        super().__init__(link_path)
-        self.present = np.array(initial_units if initial_units is not None else [512] * NUM_SERVOS, dtype=np.float64)
-        self.servo_goal = self.present.copy()                  # the servos' Goal Position registers
-        self.setpoints = np.full(NUM_SERVOS, 512, dtype=np.int64)   # the firmware's servopos[] (starts at 512)
-        self.torque = False
-        self.temperatures = np.array(temperatures if temperatures is not None else [35] * NUM_SERVOS, dtype=np.int64)
+        super().__init__(link_path, initial_units, temperatures)
+        self.present = self.servo_goal.copy()
         self.drift_units_per_line = None
-        self.silent = False
-        self.received_lines = []        # complete lines from the driver, with their '\n'
-        self.sent_meas = 0
-        self._input = bytearray()
-        self._cut_next = False
-        self._power_on()
 
     def _power_on(self):
-        self._start = time.monotonic()
-        self._millis_at_start = 1000    # the board has been up a second when the driver connects
-        self._slot = 0                  # meas lines are due at _start + slot * 20 ms
+        super()._power_on()
         self._last_model_time = self._start
-
-    def on_replug(self):
-        # A board that lost USB power boots again: torque off, the firmware's setpoints back to 512.
-        self.torque = False
-        self.setpoints[:] = 512
-        self._input.clear()
-        self._power_on()
-
-    # --- test controls ---
-    def send_raw(self, data: bytes):
-        self.write(data)
-
-    def cut_next_line(self):
-        with self.lock:
-            self._cut_next = True
-
-    def position_lines(self):
-        """The driver's position commands received so far, as bytes lines."""
-        with self.lock:
-            return [line for line in self.received_lines if line.startswith(b's')]
-
-    # --- the firmware ---
-    def on_bytes(self, data: bytes):
-        if self.silent:
-            return
-        self._input.extend(data)
-        while b'\n' in self._input:
-            end = self._input.index(b'\n') + 1
-            line = bytes(self._input[:end])
-            del self._input[:end]
-            self.received_lines.append(line)
-            self.write(b'- recv: ' + line + b'\r\n')
-            self._execute(line.decode('ascii', errors='replace'))
-
-    def _execute(self, line: str):
-        if line.startswith('attach_servos'):
-            self.torque = True
-        elif line.startswith('detach_servos'):
-            self.torque = False
-        elif line.startswith('reset'):
-            self.setpoints[:] = 512
-            self.servo_goal[:] = 512
-        elif line.startswith('standup'):
-            self.setpoints[:] = [512 if servo_id % 2 == 1 else 224 for servo_id in range(1, NUM_SERVOS + 1)]
-            self.servo_goal[:] = self.setpoints
-        else:
-            tokens = line.split(' ')
-            for pair in range(NUM_SERVOS):
-                key = tokens[2 * pair] if 2 * pair < len(tokens) else ''
-                value = tokens[2 * pair + 1] if 2 * pair + 1 < len(tokens) else ''
-                if key.startswith('s') and value != '':
-                    servo_id = arduino_to_int(key[1:])
-                    if 1 <= servo_id <= NUM_SERVOS:
-                        self.setpoints[servo_id - 1] = arduino_to_int(value)
-                        self.servo_goal[servo_id - 1] = self.setpoints[servo_id - 1]
 
     def on_tick(self, now: float):
         dt = now - self._last_model_time
@@ -134,24 +34,10 @@ class RealAntFirmwareFake(PseudoSerialDevice):
         if self.torque and self.drift_units_per_line is None:
             step = MAX_SPEED_UNITS_S * dt
             self.present += np.clip(self.servo_goal - self.present, -step, step)
-        due = self._start + self._slot * LINE_PERIOD_S
-        if now < due or self.master is None:
-            return
-        # If this thread was held up, the next line is the one for the current slot (millis stay wall time).
-        slot = max(self._slot, int((now - self._start) / LINE_PERIOD_S))
+        super().on_tick(now)
+
+    def present_units(self, now, slots):
         if self.drift_units_per_line is not None:
             # Whole units per 20 ms slot, so the speed the driver should see is exact.
-            self.present = np.clip(self.present + np.asarray(self.drift_units_per_line) * (slot + 1 - self._slot),
-                                   0, 1023)
-        millis = self._millis_at_start + int(round(slot * LINE_PERIOD_S * 1000))
-        self._slot = slot + 1
-        if self.silent:
-            return
-        values = ([int(round(p)) for p in self.present] + [int(s) for s in self.setpoints] + [0] * 4
-                  + [int(t) for t in self.temperatures])
-        line = b'meas %d\t' % millis + b''.join(b'%d\t' % v for v in values) + b'\r\n'
-        if self._cut_next:
-            self._cut_next = False
-            line = line[:len(line) // 2]
-        self.write(line)
-        self.sent_meas += 1
+            self.present = np.clip(self.present + np.asarray(self.drift_units_per_line) * slots, 0, 1023)
+        return self.present

@@ -500,8 +500,17 @@ def parse_arguments(argv):
                         help='override one node parameter for this run (repeatable), e.g. learner:seed:=3')
     arguments = parser.parse_args(argv)
     for override in arguments.param:
-        if not PARAM_OVERRIDE_PATTERN.match(override):
+        match = PARAM_OVERRIDE_PATTERN.match(override)
+        if not match:
             parser.error(f"--param '{override}' is not NODE:NAME:=VALUE")
+        try:
+            value = yaml.safe_load(match.group(3))
+        except yaml.YAMLError as error:
+            parser.error(f"--param '{override}': the value is not YAML: {error}")
+        if isinstance(value, dict):
+            # rcl would take a mapping as nested parameter names and the node would never see it.
+            parser.error(f"--param '{override}': the value is a mapping; a parameter is a scalar or a list "
+                         f"(to pass it as text, quote it: --param '{match.group(1)}:{match.group(2)}:=\"{match.group(3)}\"')")
     if arguments.duration is not None and not arguments.duration > 0:
         parser.error(f'--duration must be a positive number of seconds, not {arguments.duration:g}')
     return arguments

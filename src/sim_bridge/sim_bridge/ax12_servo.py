@@ -46,6 +46,7 @@ class AX12ServoBank:
         self.zero_angles = np.asarray(zero_angles, dtype=np.float64)
         self.params = params
         self.goal = self.zero_angles.copy()
+        self.enabled = True     # torque on; off, a servo only drags through its gears
 
     def set_goal(self, goal_angles: np.ndarray):
         self.goal = quantize(np.asarray(goal_angles, dtype=np.float64), self.zero_angles)
@@ -57,6 +58,8 @@ class AX12ServoBank:
         deadband = prm.deadband_units / UNITS_PER_RAD
         slope = prm.compliance_slope_units / UNITS_PER_RAD
         drive = np.where(np.abs(error) <= deadband, 0.0, max_torque * np.clip(error / slope, -1.0, 1.0))
+        if not self.enabled:
+            drive = np.zeros_like(drive)
         # Motor torque-speed line: driving along the motion loses torque with speed;
         # braking against it does not.
         along = np.sign(drive) == np.sign(velocity)

@@ -20,6 +20,18 @@ Commands meet the servo driver's per-step change limit (`max_step_rad`,
 goal_ramp.py) as they do on the robot, where servo_driver sits between the
 learner and the servos.
 
+The servos' side, two ways:
+- topics (default): the simulator obeys `joint_commands` and publishes
+  `joint_states` itself, standing in for servo_driver too;
+- `servo_port` set (a path): it speaks the RealAnt firmware's USB-serial
+  protocol on a pseudo-terminal linked at that path
+  (sim_bridge.realant_firmware), and the real robot's servo_driver
+  (backend firmware, port = that path) drives the simulated servos exactly
+  as it drives the board: commands, step limit, feedback and diagnostics all
+  go through the driver. Realtime mode only (the board streams in wall
+  time); the physics advances in 10 ms steps so the 20 ms feedback lines see
+  fresh positions, and the camera renders once per control period.
+
 Observation latency (default 100 ms, as measured on the real robot) is
 modelled by holding each measurement back until the simulated clock has
 passed its stamp plus the latency; stamps stay at the measurement time.
@@ -46,6 +58,7 @@ from graph_common.throttled_log import ThrottledLog
 from realant_bringup import robot_spec
 from realant_bringup.goal_ramp import GoalRamp
 from sim_bridge.ax12_servo import AX12Parameters
+from sim_bridge.realant_firmware import SimulatedServoBoard
 from sim_bridge.realant_world import CameraSettings, RealAntWorld, WorldSettings
 
 
@@ -78,11 +91,17 @@ class RealAntSim(Node):
         self.declare_parameter('camera_frame_id', 'camera_optical_frame', _doc('frame of the camera images'))
         self.declare_parameter('start_pose', [0.30, 0.0, 0.0], _doc('x, y (m) and yaw (rad) of the robot at start'))
         self.declare_parameter('seed', 0, _doc('seed of the noise generators'))
+        self.declare_parameter('servo_port', '', _doc(
+            "'' = joint_commands/joint_states topics; a path = the RealAnt firmware protocol on a "
+            'pseudo-terminal linked there, for servo_driver (backend firmware); realtime mode only'))
         get = lambda name: self.get_parameter(name).value  # noqa: E731
 
         self.mode = get('mode')
         if self.mode not in ('lockstep', 'realtime'):
             raise ValueError(f"parameter 'mode' must be 'lockstep' or 'realtime', not '{self.mode}'")
+        self.servo_port = get('servo_port')
+        if self.servo_port and self.mode != 'realtime':
+            raise ValueError("parameter 'servo_port' needs mode 'realtime': the firmware streams in wall time")
         self.period = 1.0 / get('control_rate_hz')
         self.lockstep_timeout = get('lockstep_timeout_s')
         self.latency = get('observation_latency_s')
@@ -106,20 +125,27 @@ class RealAntSim(Node):
         reliable = QoSProfile(depth=10)
         self.image_pub = self.create_publisher(Image, 'camera/image_raw', qos_profile_sensor_data)
         self.info_pub = self.create_publisher(CameraInfo, 'camera/camera_info', qos_profile_sensor_data)
-        self.joint_pub = self.create_publisher(JointState, 'joint_states', reliable)
+        # With a servo port, joint_states and joint_commands are servo_driver's.
+        self.joint_pub = None if self.servo_port else self.create_publisher(JointState, 'joint_states', reliable)
         self.clock_pub = self.create_publisher(Clock, '/clock', reliable)
         truth_ns = '/sim' + (self.get_namespace() if self.get_namespace() != '/' else '/realant')
         self.truth_pose_pub = self.create_publisher(PoseStamped, truth_ns + '/ground_truth_pose', reliable)
         self.truth_twist_pub = self.create_publisher(TwistStamped, truth_ns + '/ground_truth_twist', reliable)
-        command_subscription = self.create_subscription(Float64MultiArray, 'joint_commands', self._on_command,
-                                                        reliable)
-        self.command_topic = command_subscription.topic_name
+        if not self.servo_port:
+            command_subscription = self.create_subscription(Float64MultiArray, 'joint_commands', self._on_command,
+                                                            reliable)
+            self.command_topic = command_subscription.topic_name
         self.create_service(Trigger, truth_ns + '/reset', self._on_reset)
 
         self._command = robot_spec.NEUTRAL_POSE.copy()
         # The servo driver's step limit, which the real robot's commands pass through (goal_ramp.py).
         max_step = get('max_step_rad')
-        self.ramp = GoalRamp(max_step, self.period) if max_step > 0 else None
+        self.ramp = GoalRamp(max_step, self.period) if max_step > 0 and not self.servo_port else None
+        self.board = None
+        if self.servo_port:     # the driver's own step limit applies
+            self.board = SimulatedServoBoard(self.servo_port, robot_spec.NEUTRAL_POSE)
+            self.board.set_present_angles(self.world.joint_state()[0])
+            self.board.start()
         if self.ramp:
             self.ramp.start_at(robot_spec.NEUTRAL_POSE)   # where the world starts
         self._command_lock = threading.Lock()
@@ -128,7 +154,8 @@ class RealAntSim(Node):
         self._pending = collections.deque()   # (publish_at, publisher, message), in time order
         self.steps = 0
         self.get_logger().info(f'RealAnt stand-in ready: {self.mode}, {1.0 / self.period:.0f} Hz, '
-                               f'camera {camera.width}×{camera.height}, latency {self.latency * 1e3:.0f} ms')
+                               f'camera {camera.width}×{camera.height}, latency {self.latency * 1e3:.0f} ms'
+                               + (f', RealAnt firmware on {self.servo_port}' if self.servo_port else ''))
 
     # --- callbacks (executor thread) ---
     def _on_command(self, msg: Float64MultiArray):
@@ -148,6 +175,9 @@ class RealAntSim(Node):
 
     # --- simulation loop (main thread) ---
     def run(self):
+        if self.board is not None:
+            self._run_behind_servo_port()
+            return
         self._measure_and_publish()
         next_tick = time.monotonic()
         while rclpy.ok():
@@ -168,6 +198,32 @@ class RealAntSim(Node):
             self.steps += 1
             self._measure_and_publish()
 
+    def _run_behind_servo_port(self):
+        """Realtime, the servos behind the firmware's pseudo-terminal: 10 ms physics steps, the board
+        updated after each, the camera once per control period."""
+        tick = 0.01
+        ticks_per_frame = max(1, int(round(self.period / tick)))
+        self._measure_and_publish()
+        next_tick, ticks = time.monotonic(), 0
+        while rclpy.ok():
+            next_tick += tick
+            delay = next_tick - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            elif delay < -0.5:
+                next_tick = time.monotonic()     # far behind (a slow render): go on from now
+            if self._reset_requested.is_set():
+                self._reset_requested.clear()
+                self.world.reset()
+            self.world.set_torque(self.board.torque_enabled())
+            self.world.set_joint_goals(self.board.goal_angles())
+            self.world.step(tick)
+            self.board.set_present_angles(self.world.joint_state()[0])
+            ticks += 1
+            if ticks % ticks_per_frame == 0:
+                self.steps += 1
+                self._measure_and_publish()
+
     def _wait_for_command(self):
         if self.steps == 0:
             self.get_logger().info('lockstep: waiting for a node to publish joint_commands')
@@ -184,16 +240,17 @@ class RealAntSim(Node):
         stamp = stamp_from_seconds(now)
         self.clock_pub.publish(Clock(clock=stamp))
 
-        position, velocity, effort = self.world.joint_state()
-        joints = JointState()
-        joints.header.stamp = stamp
-        joints.name = list(robot_spec.JOINT_NAMES)
-        joints.position = (position + self.rng.normal(0.0, self.joint_noise[0], position.shape)).tolist() \
-            if self.joint_noise[0] > 0 else position.tolist()
-        joints.velocity = (velocity + self.rng.normal(0.0, self.joint_noise[1], velocity.shape)).tolist() \
-            if self.joint_noise[1] > 0 else velocity.tolist()
-        joints.effort = effort.tolist()
-        self._pending.append((now + self.latency, self.joint_pub, joints))
+        if self.joint_pub is not None:
+            position, velocity, effort = self.world.joint_state()
+            joints = JointState()
+            joints.header.stamp = stamp
+            joints.name = list(robot_spec.JOINT_NAMES)
+            joints.position = (position + self.rng.normal(0.0, self.joint_noise[0], position.shape)).tolist() \
+                if self.joint_noise[0] > 0 else position.tolist()
+            joints.velocity = (velocity + self.rng.normal(0.0, self.joint_noise[1], velocity.shape)).tolist() \
+                if self.joint_noise[1] > 0 else velocity.tolist()
+            joints.effort = effort.tolist()
+            self._pending.append((now + self.latency, self.joint_pub, joints))
 
         rgb = self.world.render()
         if self.image_noise > 0:
@@ -240,6 +297,8 @@ class RealAntSim(Node):
         return info
 
     def destroy_node(self):
+        if self.board is not None:
+            self.board.stop()
         self.world.close()
         super().destroy_node()
 

@@ -118,6 +118,10 @@ class RealAntWorld:
         """Goal angles in radians, clamped to the joint limits as the servo driver does."""
         self.servos.set_goal(np.clip(goals, robot_spec.JOINT_LOWER, robot_spec.JOINT_UPPER))
 
+    def set_torque(self, enabled: bool):
+        """Servo torque on (hold and move to the goals) or off (limp, as after detach_servos)."""
+        self.servos.enabled = bool(enabled)
+
     def joint_state(self):
         """(position, velocity, effort) arrays: the servos' own (quantised) readings and applied torque."""
         states = p.getJointStates(self.robot, self.joints, physicsClientId=self.client)

@@ -1,5 +1,9 @@
 """A serial device on a pseudo-terminal, reached through a stable path, that can be unplugged.
 
+The base of the stand-ins that speak a servo board's protocol to a driver:
+the RealAnt firmware backed by PyBullet (realant_firmware.py, used by
+realant_sim's `servo_port`), and the tests' fakes (tests/fakes/).
+
 The device end is the pty master, served by a thread; the driver opens the
 slave through a symlink, like the /dev/serial/by-id/... link udev makes for a
 USB adapter. `unplug()` closes the pty (the driver's next read or write fails

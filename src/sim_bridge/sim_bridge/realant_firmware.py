@@ -1,0 +1,187 @@
+"""The RealAnt board's firmware (ant11_cmd_dxl on an OpenCM9.04) on a pseudo-terminal, byte for byte.
+
+What the real firmware does, and so what this does:
+- it reads command lines ending in '\\n' and echoes each as
+  '- recv: <line>' (the line still has its '\\n', then println adds '\\r\\n');
+- `attach_servos` / `detach_servos` switch torque on all servos; `reset`
+  sets every goal to 512; `standup` sets hips (odd ids) to 512 and ankles
+  (even ids) to 224; anything else is read as `sN X` pairs (N 1-8; X taken
+  as Arduino's String.toInt does: leading digits, 0 if none) and sent to the
+  servos unchecked;
+- every 20 ms it prints
+  'meas <millis>\\t' + 8 present positions + 8 goals + 4 foot contacts (0)
+  + 8 temperatures, each value followed by '\\t', then '\\r\\n'.
+
+The servos behind it are a subclass's: `RealAntFirmware` keeps the goal
+registers and the torque switch, a subclass says where the servos are
+(`present_units`). realant_sim's `servo_port` puts the PyBullet model behind
+it (`SimulatedServoBoard` below), so servo_driver drives the simulated robot
+exactly as it drives the real one; the tests' fake (tests/fakes) a
+kinematic servo model with fault injection.
+
+Fault injection, for tests: `send_raw()` injects bytes, `cut_next_line()`
+sends only the first half of the next meas line (no line end, as when
+bytes are lost), `silent` stops all output and input handling, and
+unplug()/replug() (pty_device). `received_lines` keeps every complete line
+the driver sent, across replugs.
+"""
+import time
+
+import numpy as np
+
+from sim_bridge.ax12_servo import CENTER_UNITS, UNITS_PER_RAD
+from sim_bridge.pty_device import PseudoSerialDevice
+
+NUM_SERVOS = 8
+LINE_PERIOD_S = 0.020
+FOOT_FIELDS = 4
+
+
+def arduino_to_int(text: str) -> int:
+    """String.toInt(): optional sign and leading digits after leading whitespace; 0 if there are none."""
+    text = text.lstrip()
+    digits = ''
+    for index, char in enumerate(text):
+        if char.isdigit() or (index == 0 and char in '+-'):
+            digits += char
+        else:
+            break
+    try:
+        return int(digits)
+    except ValueError:
+        return 0
+
+
+class RealAntFirmware(PseudoSerialDevice):
+    """The protocol and the servos' goal registers; subclasses give `present_units`."""
+
+    def __init__(self, link_path, initial_units=None, temperatures=None):
+        super().__init__(link_path)
+        start = np.array(initial_units if initial_units is not None else [CENTER_UNITS] * NUM_SERVOS, dtype=np.float64)
+        self.servo_goal = start.copy()                         # the servos' Goal Position registers
+        self.setpoints = np.full(NUM_SERVOS, CENTER_UNITS, dtype=np.int64)   # the firmware's servopos[]
+        self.torque = False
+        self.temperatures = np.array(temperatures if temperatures is not None else [35] * NUM_SERVOS, dtype=np.int64)
+        self.silent = False
+        self.received_lines = []        # complete lines from the driver, with their '\n'
+        self.sent_meas = 0
+        self._input = bytearray()
+        self._cut_next = False
+        self._power_on()
+
+    # --- the servos (a subclass's) ---
+    def present_units(self, now: float, slots: int) -> np.ndarray:
+        """The 8 present positions for a meas line at `now`, `slots` 20 ms slots after the last one."""
+        raise NotImplementedError
+
+    # --- power ---
+    def _power_on(self):
+        self._start = time.monotonic()
+        self._millis_at_start = 1000    # the board has been up a second when the driver connects
+        self._slot = 0                  # meas lines are due at _start + slot * 20 ms
+
+    def on_replug(self):
+        # A board that lost USB power boots again: torque off, the firmware's setpoints back to 512.
+        self.torque = False
+        self.setpoints[:] = CENTER_UNITS
+        self._input.clear()
+        self._power_on()
+
+    # --- fault injection ---
+    def send_raw(self, data: bytes):
+        self.write(data)
+
+    def cut_next_line(self):
+        with self.lock:
+            self._cut_next = True
+
+    def position_lines(self):
+        """The driver's position commands received so far, as bytes lines."""
+        with self.lock:
+            return [line for line in self.received_lines if line.startswith(b's')]
+
+    # --- the firmware ---
+    def on_bytes(self, data: bytes):
+        if self.silent:
+            return
+        self._input.extend(data)
+        while b'\n' in self._input:
+            end = self._input.index(b'\n') + 1
+            line = bytes(self._input[:end])
+            del self._input[:end]
+            self.received_lines.append(line)
+            self.write(b'- recv: ' + line + b'\r\n')
+            self._execute(line.decode('ascii', errors='replace'))
+
+    def _execute(self, line: str):
+        if line.startswith('attach_servos'):
+            self.torque = True
+        elif line.startswith('detach_servos'):
+            self.torque = False
+        elif line.startswith('reset'):
+            self.setpoints[:] = CENTER_UNITS
+            self.servo_goal[:] = CENTER_UNITS
+        elif line.startswith('standup'):
+            self.setpoints[:] = [CENTER_UNITS if servo_id % 2 == 1 else 224 for servo_id in range(1, NUM_SERVOS + 1)]
+            self.servo_goal[:] = self.setpoints
+        else:
+            tokens = line.split(' ')
+            for pair in range(NUM_SERVOS):
+                key = tokens[2 * pair] if 2 * pair < len(tokens) else ''
+                value = tokens[2 * pair + 1] if 2 * pair + 1 < len(tokens) else ''
+                if key.startswith('s') and value != '':
+                    servo_id = arduino_to_int(key[1:])
+                    if 1 <= servo_id <= NUM_SERVOS:
+                        self.setpoints[servo_id - 1] = arduino_to_int(value)
+                        self.servo_goal[servo_id - 1] = self.setpoints[servo_id - 1]
+
+    def on_tick(self, now: float):
+        due = self._start + self._slot * LINE_PERIOD_S
+        if now < due or self.master is None:
+            return
+        # If this thread was held up, the next line is the one for the current slot (millis stay wall time).
+        slot = max(self._slot, int((now - self._start) / LINE_PERIOD_S))
+        present = self.present_units(now, slot + 1 - self._slot)
+        millis = self._millis_at_start + int(round(slot * LINE_PERIOD_S * 1000))
+        self._slot = slot + 1
+        if self.silent:
+            return
+        values = ([int(round(p)) for p in present] + [int(s) for s in self.setpoints] + [0] * FOOT_FIELDS
+                  + [int(t) for t in self.temperatures])
+        line = b'meas %d\t' % millis + b''.join(b'%d\t' % v for v in values) + b'\r\n'
+        if self._cut_next:
+            self._cut_next = False
+            line = line[:len(line) // 2]
+        self.write(line)
+        self.sent_meas += 1
+
+
+class SimulatedServoBoard(RealAntFirmware):
+    """The firmware with the simulator's servos behind it.
+
+    Angles and units as the default servo calibration (realant_bringup/config/servo_calibration.yaml)
+    has them: unit 512 at `zero_angles` (robot_spec.NEUTRAL_POSE), +1 sign. The simulator's loop takes
+    the goals with `goal_angles()` and the torque switch, steps the physics, and hands back the joints'
+    angles with `set_present_angles()`; the meas lines report the newest.
+    """
+
+    def __init__(self, link_path, zero_angles, temperatures=None):
+        self.zero_angles = np.asarray(zero_angles, dtype=np.float64)
+        super().__init__(link_path, temperatures=temperatures)
+        self._present = self.servo_goal.copy()
+
+    def goal_angles(self) -> np.ndarray:
+        with self.lock:
+            return self.zero_angles + (self.servo_goal - CENTER_UNITS) / UNITS_PER_RAD
+
+    def torque_enabled(self) -> bool:
+        with self.lock:
+            return self.torque
+
+    def set_present_angles(self, angles):
+        units = np.clip(np.round((np.asarray(angles) - self.zero_angles) * UNITS_PER_RAD) + CENTER_UNITS, 0, 1023)
+        with self.lock:
+            self._present = units
+
+    def present_units(self, now, slots):
+        return self._present
