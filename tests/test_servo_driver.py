@@ -369,6 +369,17 @@ def test_dynamixel_error_bits_silence_and_unplug(tmp_path, node_processes, probe
         count = len(probe.joint_states)
         assert probe.spin_until(lambda: len(probe.joint_states) >= count + 10, 3.0)
         probe.wait_status('servo bus', lambda *s: int(s[2]['serial errors']) >= errors_before + 5)
+        # Status packets cut in half: the reads fail (counted), the driver finds the next header.
+        def failed_reads():
+            statuses = [probe.status(f'(servo id {i})') for i in range(1, 9)]
+            return sum(int(values['failed reads']) for _, _, values in statuses)
+        probe.wait_status('hip_1 (servo id 1)', lambda *s: True)
+        failed_before = failed_reads()
+        fake.truncate_replies = 3
+        count = len(probe.joint_states)
+        assert probe.spin_until(lambda: len(probe.joint_states) >= count + 10, 5.0)
+        assert probe.spin_until(lambda: failed_reads() >= failed_before + 3, 5.0)
+        assert driver.poll() is None
 
         # A bus that stops answering is an ERROR; the driver recovers when it answers again.
         fake.silent = True

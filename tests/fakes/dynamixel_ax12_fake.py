@@ -21,7 +21,9 @@ For tests: `inject_error(id, bits)` sets hardware error bits that every
 status packet of that servo carries (overheating/overload also switch its
 torque off, as the shutdown register says); `hold(id, ...)` fixes present
 registers and stops the motion model for that servo; `corrupt_replies = n`
-spoils the next n status packets (wrong checksum, a stray byte); `silent`
+spoils the next n status packets (wrong checksum, a stray byte);
+`truncate_replies = n` sends only the first half of the next n (cut in half,
+as when bytes are lost on the wire); `silent`
 makes the whole bus stop answering; unplug()/replug() (pty_device).
 `packets` keeps every framed instruction packet received.
 """
@@ -99,6 +101,7 @@ class DynamixelAX12Fake(PseudoSerialDevice):
         self.held = set()
         self.silent = False
         self.corrupt_replies = 0
+        self.truncate_replies = 0
         self.packets = []
         self._input = bytearray()
         self._last_model_time = time.monotonic()
@@ -218,6 +221,9 @@ class DynamixelAX12Fake(PseudoSerialDevice):
                 # Noise on the wire: a wrong checksum, then a stray byte before the next header.
                 self.corrupt_replies -= 1
                 packet = packet[:-1] + bytes([packet[-1] ^ 0x5A]) + b'\x00'
+            elif self.truncate_replies > 0:
+                self.truncate_replies -= 1
+                packet = packet[:len(packet) // 2]
             self.write(packet)
 
     def on_tick(self, now: float):
