@@ -31,6 +31,10 @@ class ScriptedRobot:
         node.create_subscription(Int64, '/realant/learner/next_episode', lambda m: self.requests.append(m.data),
                                  QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self.time = 10.0
+        self.diagnostics = []       # the learner's /diagnostics statuses, as (level, message, values)
+        node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: self.diagnostics.extend(
+            (s.level, s.message, {kv.key: kv.value for kv in s.values}) for s in m.status
+            if s.name.endswith('learner: learning')), reliable)
 
     def wait(self, predicate, timeout=20.0):
         return spin_until(self.executor, predicate, timeout)
@@ -88,6 +92,12 @@ def test_learner_acts_each_step_and_closes_an_episode_that_lost_tracking(robot):
     scripted.time += 0.3
     scripted.step(0, 4, rclpy.time.Time(seconds=scripted.time).to_msg(), terminated=True, reason='tracking_lost')
     assert scripted.wait(lambda: scripted.requests[-1] == 1, timeout=30), proc.log_path.read_text()
+    # /diagnostics says where the learner is: waiting for episode 1, with episode 0's transitions stored.
+    assert scripted.wait(lambda: any(v['state'] == 'waiting' and v['episode'] == '1' for _, _, v in scripted.diagnostics),
+                         timeout=5)
+    _, message, values = scripted.diagnostics[-1]
+    assert message == 'waiting for episode 1 to start' and values['algorithm'] == 'td3'
+    assert values['replay buffer transitions'] == '4' and values['last return'] != 'n/a'
 
     # Bad input is reported and ignored; the learner keeps going.
     broken = DiagnosticArray(status=[DiagnosticStatus(name='episode', values=[KeyValue(key='episode', value='one')])])
@@ -129,6 +139,8 @@ def test_bad_observations_never_reach_a_command_and_a_bad_last_one_still_ends_th
     scripted.step(0, 4, scripted.observe(z=float('nan')), truncated=True, reason='time_limit')
     assert scripted.wait(lambda: scripted.requests[-1] == 1, timeout=30), proc.log_path.read_text()
     assert len(scripted.commands) == 3
+    assert scripted.wait(lambda: any(level == DiagnosticStatus.WARN and 'without a complete observation' in message
+                                     for level, message, _ in scripted.diagnostics), timeout=5)
     log = proc.log_path.read_text()
     assert 'ignoring joint_states: no ankle_4 in name' in log
     assert 'step 4: observation has non-finite values' in log

@@ -5,7 +5,7 @@ import time
 import numpy as np
 import pytest
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile
@@ -32,6 +32,12 @@ class FakePerception:
                                  lambda m: self.steps.append(episode_status.parse(m)), reliable)
         node.create_subscription(Float64MultiArray, '/realant/joint_commands',
                                  lambda m: self.commands.append(list(m.data)), reliable)
+        self.diagnostics = []       # the monitor's /diagnostics statuses
+        node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: self.diagnostics.extend(
+            s for s in m.status if s.name.endswith('reward_monitor: episodes')), reliable)
+
+    def diagnostic_values(self):
+        return {kv.key: kv.value for kv in self.diagnostics[-1].values} if self.diagnostics else {}
 
     def request(self, episode):
         self.request_pub.publish(Int64(data=episode))
@@ -96,6 +102,8 @@ def test_time_limit_truncates_with_the_right_rewards(monitor):
     # Between episodes the monitor itself commands the neutral pose, then stand's crouched start pose.
     commands_before = len(fake.commands)
     run_until(fake, lambda: False, timeout=1.5)
+    assert fake.diagnostic_values().get('episodes ended time_limit') == '1'
+    assert fake.diagnostics[-1].message == 'between episodes, waiting for the learner'
     after = fake.commands[commands_before:]
     np.testing.assert_allclose(after[0], robot_spec.NEUTRAL_POSE)
     np.testing.assert_allclose(after[-1], np.radians([0.0, 30.0] * 4))
@@ -146,6 +154,9 @@ def test_non_finite_poses_are_ignored_and_when_they_persist_end_the_episode_as_l
     assert len(steps) == steps_before + 1                       # no step was made of a NaN pose
     assert all(math.isfinite(s.reward) for s in steps)
     assert proc.poll() is None
+    assert spin_until(fake.executor, lambda: any(d.level == DiagnosticStatus.WARN and 'non-finite input rejected'
+                                                 in d.message for d in fake.diagnostics), timeout=3)
+    assert int(fake.diagnostic_values()['rejected poses']) > 0
     fake.request(1)                                             # and the monitor goes on
     assert run_until(fake, lambda: len(fake.episode(1)) >= 2)
 

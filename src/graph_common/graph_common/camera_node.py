@@ -37,13 +37,14 @@ import threading
 import time
 
 import cv2
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, Image
 
 from graph_common.camera_info_yaml import load_camera_info
+from graph_common.diagnostics import key_values
 from graph_common.image_conversion import numpy_to_image
 from graph_common.parameters import described
 from graph_common.spinning import run_node
@@ -374,7 +375,7 @@ class CameraNode(Node):
             'calibrated': str(self.calibrated).lower(),
             'camera_info_url': self.camera_info_url,
         }
-        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        status.values = key_values(values)
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()
         self.diagnostics_publisher.publish(array)

@@ -48,7 +48,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
@@ -57,6 +57,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.serialization import deserialize_message
 
 from graph_common import episode_status
+from graph_common.diagnostics import key_values
 from graph_common.mcap_episode_writer import EpisodeEvent, EpisodeRecorder, TopicRecord, offered_qos_profiles_yaml
 from graph_common.msg_definitions import full_definition
 from graph_common.spinning import run_node
@@ -393,7 +394,7 @@ class EpisodeLoggerNode(Node):
             'topics': str(len(self.recordings)),
             'run dir': str(self.run_dir),
         }
-        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        status.values = key_values(values)
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()
         self.diagnostics_publisher.publish(array)

@@ -17,7 +17,9 @@ logger.
 """
 from dataclasses import dataclass, field
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+
+from graph_common.diagnostics import key_values
 
 STATUS_NAME = 'episode'
 
@@ -47,7 +49,7 @@ class EpisodeStep:
                   'truncated': str(self.truncated).lower(), 'reason': self.reason, **self.labels}
         status = DiagnosticStatus(level=DiagnosticStatus.OK, name=STATUS_NAME, message=self.phase,
                                   hardware_id=hardware_id,
-                                  values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+                                  values=key_values(values))
         message = DiagnosticArray(status=[status])
         message.header.stamp = stamp
         return message

@@ -13,13 +13,14 @@ import time
 
 import cv2
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, Image
 
 from graph_common import transforms as tf
+from graph_common.diagnostics import OK, WARN, diagnostic_array, diagnostic_status
 from graph_common.image_conversion import image_to_numpy
 from graph_common.parameters import described
 from graph_common.spinning import run_node
@@ -159,11 +160,7 @@ class ArucoPose(Node):
         self.twist_pub.publish(twist)
 
     def _publish_diagnostics(self):
-        status = DiagnosticStatus(name=f'{self.get_fully_qualified_name()}: torso tracking',
-                                  hardware_id='camera')
         tracking = self.last_status == 'tracking'
-        status.level = DiagnosticStatus.OK if tracking else DiagnosticStatus.WARN
-        status.message = 'tracking' if tracking else f'no pose ({self.last_status})'
         values = {'frames': self.frames, 'poses_published': self.published,
                   **{f'frames_{k}': v for k, v in self.estimator.counts.items()},
                   **{f'bad_input_{k}': v for k, v in self.bad_input.items()},
@@ -172,10 +169,9 @@ class ArucoPose(Node):
             if samples:
                 values[f'{name}_median'] = round(float(np.median(samples)), 3)
                 values[f'{name}_p99'] = round(float(np.percentile(samples, 99)), 3)
-        status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
-        message = DiagnosticArray(status=[status])
-        message.header.stamp = self.get_clock().now().to_msg()
-        self.diagnostics_pub.publish(message)
+        status = diagnostic_status(f'{self.get_fully_qualified_name()}: torso tracking', OK if tracking else WARN,
+                                   'tracking' if tracking else f'no pose ({self.last_status})', values, 'camera')
+        self.diagnostics_pub.publish(diagnostic_array(self.get_clock().now().to_msg(), status))
 
 
 def main(args=None):

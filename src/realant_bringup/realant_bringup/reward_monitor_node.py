@@ -37,11 +37,13 @@ import math
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, TwistStamped
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
 from std_msgs.msg import Float64MultiArray, Int64
 from std_srvs.srv import Trigger
 
+from graph_common.diagnostics import OK, WARN, diagnostic_array, diagnostic_status
 from graph_common.episode_status import EpisodeStep
 from graph_common.parameters import described
 from graph_common.spinning import run_node
@@ -80,6 +82,7 @@ class RewardMonitor(Node):
         self.declare_parameter('wait_for_learner', True, described('start episodes only when the learner asks'))
         self.declare_parameter('algorithm', '', described('recorded in episode_status for the logs'))
         self.declare_parameter('seed', 0, described('recorded in episode_status for the logs'))
+        self.declare_parameter('diagnostics_period_s', 1.0, described('how often /diagnostics is published (wall time)'))
         get = lambda name: self.get_parameter(name).value  # noqa: E731
 
         self.settings = tasks.TaskSettings(
@@ -116,6 +119,13 @@ class RewardMonitor(Node):
         self.reset_client = self.create_client(Trigger, get('reset_service')) if get('reset_service') else None
         self.put_back_every_episode = get('put_back_every_episode')
         self.create_timer(1.0 / get('control_rate_hz'), self._tick)
+        # On the wall clock: in lockstep, simulated time crawls while the learner trains.
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', reliable)
+        self.create_timer(get('diagnostics_period_s'), self._publish_diagnostics,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.rejected = {'poses': 0, 'twists': 0}
+        self.rejected_reported = dict(self.rejected)
+        self.episode_ends = {}          # reason -> count
 
         self.phase = 'reset'
         self.episode = 0
@@ -135,6 +145,7 @@ class RewardMonitor(Node):
         p, o = msg.pose.position, msg.pose.orientation
         if not np.all(np.isfinite([p.x, p.y, p.z, o.x, o.y, o.z, o.w])):
             self.log.error('ignoring a pose with non-finite values')
+            self.rejected['poses'] += 1
             return
         self.poses.add(msg)
         self.last_pose_clock_ns = self.get_clock().now().nanoseconds
@@ -150,6 +161,7 @@ class RewardMonitor(Node):
         v, w = twist.twist.linear, twist.twist.angular
         if not np.all(np.isfinite([v.x, v.y, v.z, w.x, w.y, w.z])):
             self.log.error('ignoring a twist with non-finite values: no step at its stamp')
+            self.rejected['twists'] += 1
             return
         if self.last_step_ns is not None and stamp - self.last_step_ns < 0.9 * self.period_ns:
             return   # the camera runs faster than the control rate: one step per control period
@@ -217,10 +229,34 @@ class RewardMonitor(Node):
         self._publish_status(stamp, reward, terminated=terminated, truncated=not terminated, reason=reason)
         self.get_logger().info(f'episode {self.episode} {reason}: {self.step} steps, return {self.episode_return:.3f}')
         self.phase = 'reset'
+        self.episode_ends[reason] = self.episode_ends.get(reason, 0) + 1
         self.needs_put_back = self.put_back_every_episode or reason in ('flipped', 'left_arena', 'tracking_lost')
         self.command_pub.publish(joint_command_message(robot_spec.NEUTRAL_POSE))
         if not self.wait_for_learner:
             self.requested_episode = self.episode + 1
+
+    def _publish_diagnostics(self):
+        rejected_now = {kind: n - self.rejected_reported[kind] for kind, n in self.rejected.items()}
+        self.rejected_reported = dict(self.rejected)
+        if self.phase == 'running':
+            message = f'episode {self.episode} running, step {self.step} of {self.max_steps}'
+        else:
+            message = (f'between episodes, episode {self.requested_episode} requested' if self.requested_episode >= 0
+                       else 'between episodes, waiting for the learner')
+        level = OK
+        if any(rejected_now.values()):
+            level = WARN
+            message += '; non-finite input rejected: ' + ', '.join(f'{n} {kind}' for kind, n in rejected_now.items() if n)
+        now = self.get_clock().now().nanoseconds
+        values = {'task': self.settings.task, 'phase': self.phase, 'episode': self.episode, 'step': self.step,
+                  'return so far': f'{self.episode_return:.6g}',
+                  'pose age s': 'n/a' if self.last_pose_clock_ns is None
+                  else f'{(now - self.last_pose_clock_ns) / 1e9:.3f}',
+                  'rejected poses': self.rejected['poses'], 'rejected twists': self.rejected['twists'],
+                  **{f'episodes ended {reason}': n for reason, n in sorted(self.episode_ends.items())}}
+        self.diagnostics_pub.publish(diagnostic_array(
+            self.get_clock().now().to_msg(),
+            diagnostic_status(f'{self.get_fully_qualified_name()}: episodes', level, message, values)))
 
     def _publish_status(self, stamp, reward, terminated=False, truncated=False, reason=''):
         step = EpisodeStep(self.episode, self.step, reward, self.episode_return, terminated, truncated, reason,

@@ -60,12 +60,13 @@ from pathlib import Path
 import numpy as np
 import yaml
 from ament_index_python.packages import get_package_share_directory
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, String
 
+from graph_common.diagnostics import key_values
 from graph_common.parameters import described
 from realant_bringup import robot_spec
 from realant_bringup.goal_ramp import GoalRamp
@@ -594,7 +595,7 @@ class ServoDriver(Node):
             'last problem': counters.last_problem,
             'last port error': last_error,
         }
-        bus.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        bus.values = key_values(values)
         statuses = [bus]
         for index, (joint, servo_id) in enumerate(zip(robot_spec.JOINT_NAMES, self.calibration.servo_ids)):
             statuses.append(self._servo_status(index, joint, servo_id, latest, counters))
@@ -608,7 +609,7 @@ class ServoDriver(Node):
         failures = counters.servo_failures.get(servo_id, 0)
         if latest is None:
             status.level, status.message = DiagnosticStatus.STALE, 'no feedback'
-            status.values = [KeyValue(key='failed reads', value=str(failures))]
+            status.values = key_values({'failed reads': failures})
             return status
         feedback, position = latest
         pick = lambda array: None if array is None else array[index]  # noqa: E731
@@ -637,7 +638,7 @@ class ServoDriver(Node):
             else str(bool(feedback.torque_enabled[index])).lower(),
             'failed reads': str(failures),
         }
-        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        status.values = key_values(values)
         return status
 
     # ------------------------------------------------------------------ shutdown

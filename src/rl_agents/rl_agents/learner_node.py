@@ -44,6 +44,7 @@ from std_msgs.msg import Int64
 from tqdm import tqdm
 
 from graph_common import episode_status
+from graph_common.diagnostics import OK, WARN, diagnostic_array, diagnostic_status
 from graph_common.parameters import described
 from graph_common.spinning import run_node
 from graph_common.stamped_buffer import stamp_to_ns
@@ -91,6 +92,7 @@ class Learner(Node):
         self.declare_parameter('torch_threads', 0, described(
             'CPU threads for torch (0 = torch\'s default, one per core); graphs sharing a machine want '
             'cores / graphs, or the threads of one wait on another\'s (20x slower seen on 2 cores)'))
+        self.declare_parameter('diagnostics_period_s', 1.0, described('how often /diagnostics is published (wall time)'))
         get = lambda name: self.get_parameter(name).value  # noqa: E731
 
         self.algorithm = get('algorithm')
@@ -142,6 +144,14 @@ class Learner(Node):
         # Observations can complete a moment after their step's status: retry on the wall clock
         # (in lockstep, simulated time stands still while this node has not acted).
         self.create_timer(0.005, self._retry_pending, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        # /diagnostics on the wall clock too; during training (which blocks the executor) from _train.
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', reliable)
+        self.diagnostics_period = get('diagnostics_period_s')
+        self.create_timer(self.diagnostics_period, self._publish_diagnostics,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.state = 'starting'
+        self.last_return, self.last_updates_per_second = None, None
+        self.skipped_reported, self.diagnostics_sent_at = 0, 0.0
 
         self.current_episode = None
         self.pending = None             # (stamp_ns, EpisodeStep, wall deadline) waiting for its observation
@@ -203,6 +213,7 @@ class Learner(Node):
         self.episode_steps += 1
 
     def _step(self, observation, step):
+        self.state = 'acting'
         if self.previous is not None:
             self._store(*self.previous, step.reward, observation, step.terminated, step.done)
         if step.done:
@@ -254,6 +265,7 @@ class Learner(Node):
                   # A policy stuck in the corners of the action cube (uniform random actions: 0.05).
                   'saturated_action_fraction': round(saturated_fraction(self.episode_actions), 4)}
         append_episode(self.run_dir, record)
+        self.last_return = step.episode_return
         # The episode's transitions are safe on disk before training starts, with the updates still
         # to make: a crash or Ctrl-C during training loses at most those, and a resumed run makes them.
         self.counters['pending_updates'] = updates
@@ -276,13 +288,15 @@ class Learner(Node):
         updates = self.counters['pending_updates']
         if not updates:
             return {}, 0.0
+        self.state = 'training'
         started = time.perf_counter()
         metrics = self._train(updates)
         seconds = time.perf_counter() - started
         if rclpy.ok():      # not stopped halfway: the round is done
             self.counters['pending_updates'] = 0
             save_checkpoint(self.run_dir, self.agent, self.buffer, self.counters)
-        return metrics, updates / seconds if seconds > 0 else 0.0
+        self.last_updates_per_second = updates / seconds if seconds > 0 else 0.0
+        return metrics, self.last_updates_per_second
 
     def _resume_training(self):
         """The run was stopped while training after its last episode: make that round's updates now."""
@@ -302,7 +316,37 @@ class Learner(Node):
                 metrics = self.agent.update(self.buffer, n)
                 done += n
                 bar.update(n)
+                if time.monotonic() - self.diagnostics_sent_at >= self.diagnostics_period:
+                    self._publish_diagnostics(f'{done} of {updates} updates')
         return metrics
+
+    def _publish_diagnostics(self, progress=''):
+        self.diagnostics_sent_at = time.monotonic()
+        skipped_now, self.skipped_reported = self.skipped_steps - self.skipped_reported, self.skipped_steps
+        if self.state == 'acting':
+            message = f'episode {self.counters["episode"]}: acting, step {self.episode_steps}'
+        elif self.state == 'training':
+            message = f'training after episode {self.counters["episode"] - 1}' + (f': {progress}' if progress else '')
+        elif self.state == 'waiting':
+            message = f'waiting for episode {self.counters["episode"]} to start'
+        else:
+            message = self.state
+        level = OK
+        if skipped_now:
+            level = WARN
+            message += f'; {skipped_now} steps without a complete observation'
+        values = {'algorithm': self.algorithm, 'device': str(self.agent.device), 'state': self.state,
+                  'episode': self.counters['episode'], 'episodes': self.episodes,
+                  'env steps': self.counters['env_steps'], 'updates': self.agent.num_updates,
+                  'replay buffer transitions': len(self.buffer),
+                  'last return': 'n/a' if self.last_return is None else f'{self.last_return:.6g}',
+                  'updates per s (last round)': 'n/a' if self.last_updates_per_second is None
+                  else f'{self.last_updates_per_second:.1f}',
+                  'skipped steps': self.skipped_steps}
+        self.diagnostics_pub.publish(diagnostic_array(
+            self.get_clock().now().to_msg(),
+            diagnostic_status(f'{self.get_fully_qualified_name()}: learning', level, message, values,
+                              str(self.run_dir))))
 
     def _log_tensorboard(self, record, metrics, updates_per_second):
         steps = record['env_steps']
@@ -320,6 +364,7 @@ class Learner(Node):
             self._finish()
             return
         self.current_episode = self.counters['episode']
+        self.state = 'waiting'
         # Warm-up actions: a generator per (seed, episode), so a resumed run does not replay the
         # random actions of its first episodes.
         self.rng = np.random.default_rng([self.seed, self.current_episode])
@@ -327,6 +372,8 @@ class Learner(Node):
 
     def _finish(self):
         self.done = True
+        self.state = 'finished'
+        self._publish_diagnostics()
         self.progress.close()
         task = self.labels.get('task', '')
         title = f'{self.algorithm} on {self.get_namespace()}' + (f', task {task}' if task else '')
