@@ -9,8 +9,8 @@ Adam). The reference is the straightforward alternative: ten separate
 nn.Sequential critics (and ten target copies) with ten Adam optimizers,
 called one after the other in a Python loop.
 
-All do the same work per update, at RealAnt's sizes (observation 29x4 =
-116, action 8, two hidden layers of 256, batch 256, N=10, M=2):
+All do the same work per update, at RealAnt's sizes (observation 29x4 + 3
+past actions = 140, action 8, two hidden layers of 256, batch 256, N=10, M=2):
   sample a batch from the same replay buffer; a' = mu'(s') + clipped noise;
   the target from the min of M=2 random target critics; ten critic
   regressions and optimizer steps; Polyak averaging of all ten targets; and,
@@ -53,7 +53,9 @@ from rl_agents.redq import REDQ, REDQConfig
 from rl_agents.replay_buffer import ReplayBuffer
 from rl_agents.targets import bellman_target, polyak_update
 
-OBS_DIM = 29 * 4      # RealAnt: 29 observation values, 4 stacked frames
+# RealAnt as the training configs have it: 29 values per frame, 4 stacked frames, plus the last 3
+# actions (action_history: 3).
+OBS_DIM = 29 * 4 + 8 * 3
 ACTION_DIM = 8        # eight servos
 
 
