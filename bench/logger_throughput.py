@@ -1,4 +1,4 @@
-"""How much the episode logger records: 640×480 rgb8 camera frames plus small topics, into MCAP.
+"""How much the episode logger records: rgb8 camera frames (640×480 by default) plus small topics, into MCAP.
 
 Run:  tools/with_env python bench/logger_throughput.py [--seconds 15] [--width 640 --height 480 --rate 30]
 
@@ -8,13 +8,13 @@ It starts the episode logger as its own process (exactly as a user does,
 through ros2run) on a private ROS domain, and this process publishes, over
 Fast DDS:
 
-- `camera/image_raw`: 640×480 rgb8 frames, best effort (sensor-data QoS),
+- `camera/image_raw`: rgb8 frames (--width × --height), best effort (sensor-data QoS),
   the frame's sequence number in header.frame_id;
 - `joint_states`, `pose`, `twist` (reliable, small), one of each per frame;
 - `episode_status`: 'running' with each frame, 'terminated' at the end of
   each phase, so each phase is one finished episode file.
 
-Phase 1 publishes at the default camera rate (30 Hz), phase 2 as fast as
+Phase 1 publishes at the camera rate (--rate, default 30 Hz), phase 2 as fast as
 this process can. Afterwards it reads both files back (CRCs checked) and
 counts, by sequence number, what was recorded. "dropped" is published minus
 recorded, whatever the cause: best-effort DDS delivery or the logger's full
@@ -102,7 +102,7 @@ class Publisher:
         # Noise frames (incompressible: the worst case for the writer), built once.
         rng = np.random.default_rng(0)
         self.frames = []
-        for _ in range(8):  # 8 frames of 0.9 MB or more: none repeats within one 4 MiB chunk
+        for _ in range(8):  # 8 different frames: at 640×480 (0.9 MB) or more none repeats within a 4 MiB chunk
             frame = Image(height=height, width=width, encoding='rgb8', step=width * 3)
             frame.data = rng.integers(0, 256, width * height * 3, dtype=np.uint8).tobytes()
             self.frames.append(frame)

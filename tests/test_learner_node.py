@@ -64,7 +64,7 @@ def start_learner(rclpy_context, node_processes, run_dir, *parameters, hyperpara
     """A TD3 learner process (tiny networks, 2 episodes, 1 of them warm-up) and a scripted robot for it."""
     proc = node_processes.start(
         'rl_agents', 'learner', '-p', 'algorithm:=td3', '-p', 'episodes:=2', '-p', 'warmup_episodes:=1',
-        '-p', f'run_dir:={run_dir}', '-p', 'max_updates_per_episode:=5',
+        '-p', f'run_dir:={run_dir}', '-p', 'max_updates_per_episode:=5', '-p', 'diagnostics_period_s:=0.2',
         '-p', f'hyperparameters:="{{hidden_sizes: [16, 16], batch_size: 2{hyperparameters}}}"', *parameters,
         namespace='/realant')
     node = rclpy.create_node('scripted_robot', context=rclpy_context)
@@ -148,6 +148,19 @@ def test_bad_observations_never_reach_a_command_and_a_bad_last_one_still_ends_th
     assert [(r['episode'], r['reason']) for r in records] == [(0, 'time_limit')]
 
 
+def test_realant_joint_states_are_checked_before_they_make_an_observation():
+    from realant_bringup.observation_spec import joint_state_problem
+    good = JointState(name=list(robot_spec.JOINT_NAMES), position=list(robot_spec.NEUTRAL_POSE), velocity=[0.0] * 8)
+    assert joint_state_problem(good) == ''
+    assert joint_state_problem(JointState(name=good.name, position=good.position, velocity=[])) == ''
+    assert joint_state_problem(JointState(name=good.name[:7], position=good.position[:7])) == 'no ankle_4 in name'
+    assert joint_state_problem(JointState(name=good.name, position=good.position[:7])) == '7 positions for 8 names'
+    assert joint_state_problem(JointState(name=good.name, position=good.position, velocity=[0.0] * 3)) == \
+        '3 velocities for 8 names'
+    assert joint_state_problem(JointState(name=good.name, position=[float('nan')] + list(good.position)[1:])) == \
+        'non-finite position or velocity'
+
+
 def test_a_run_stopped_while_training_makes_that_rounds_updates_when_it_resumes(
         rclpy_context, node_processes, tmp_path):
     from rl_agents import make_agent
@@ -166,7 +179,8 @@ def test_a_run_stopped_while_training_makes_that_rounds_updates_when_it_resumes(
     save_checkpoint(run_dir, agent, buffer, {'episode': 1, 'env_steps': 6, 'pending_updates': 7})
     for episode in (0, 1):
         append_episode(run_dir, {'episode': episode, 'return': -0.06, 'steps': 6, 'reason': 'time_limit',
-                                 'terminated': False, 'warmup': episode == 0})
+                                 'terminated': False, 'warmup': episode == 0, 'env_steps': 6 * (episode + 1),
+                                 'updates': 7, 'saturated_action_fraction': 0.05})
 
     scripted, proc = None, None
     try:
@@ -185,6 +199,7 @@ def test_a_run_stopped_while_training_makes_that_rounds_updates_when_it_resumes(
         assert [json.loads(line)['episode'] for line in (run_dir / 'episodes.jsonl').read_text().splitlines()] == [0]
         log = proc.log_path.read_text()
         assert 'making its 7 updates again' in log and '1 episode record(s) newer than the checkpoint' in log
+        assert 'Traceback' not in log
     finally:
         if scripted is not None:
             scripted.node.destroy_node()

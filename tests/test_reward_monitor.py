@@ -62,7 +62,8 @@ class FakePerception:
 def start_monitor(rclpy_context, node_processes, *parameters):
     """The monitor as a process (stand, 10-step episodes unless `parameters` say otherwise) and its fake peers."""
     proc = node_processes.start('realant_bringup', 'reward_monitor', '-p', 'task:=stand', '-p', 'max_steps:=10',
-                                '-p', 'reset_duration_s:=0.2', '-p', 'pose_timeout_s:=0.4', *parameters,
+                                '-p', 'reset_duration_s:=0.2', '-p', 'pose_timeout_s:=0.4',
+                                '-p', 'diagnostics_period_s:=0.2', *parameters,
                                 namespace='/realant')
     node = rclpy.create_node('monitor_probe', context=rclpy_context)
     executor = SingleThreadedExecutor(context=rclpy_context)
@@ -142,21 +143,23 @@ def test_poses_that_stop_arriving_end_the_episode(monitor):
     assert last.episode_return == pytest.approx(sum(s.reward for s in steps))
 
 
-def test_non_finite_poses_are_ignored_and_when_they_persist_end_the_episode_as_lost_tracking(monitor):
+@pytest.mark.parametrize('broken', [{'z': float('nan')}, {'vx': float('inf')}], ids=['pose', 'twist'])
+def test_non_finite_input_is_ignored_and_when_it_persists_ends_the_episode_as_lost_tracking(monitor, broken):
     fake, proc = monitor
     fake.request(0)
     assert run_until(fake, lambda: len(fake.episode(0)) >= 3)
     steps_before = len(fake.episode(0))
-    assert run_until(fake, lambda: any(s.done for s in fake.episode(0)), timeout=3, z=float('nan'))
+    assert run_until(fake, lambda: any(s.done for s in fake.episode(0)), timeout=3, **broken)
     steps = fake.episode(0)
     last = steps[-1]
     assert last.terminated and last.reason == 'tracking_lost'
-    assert len(steps) == steps_before + 1                       # no step was made of a NaN pose
+    # No step was made of broken input: at most one good step still in flight, then the end.
+    assert len(steps) <= steps_before + 2
     assert all(math.isfinite(s.reward) for s in steps)
     assert proc.poll() is None
     assert spin_until(fake.executor, lambda: any(d.level == DiagnosticStatus.WARN and 'non-finite input rejected'
                                                  in d.message for d in fake.diagnostics), timeout=3)
-    assert int(fake.diagnostic_values()['rejected poses']) > 0
+    assert int(fake.diagnostic_values()['rejected poses' if 'z' in broken else 'rejected twists']) > 0
     fake.request(1)                                             # and the monitor goes on
     assert run_until(fake, lambda: len(fake.episode(1)) >= 2)
 

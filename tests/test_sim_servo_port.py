@@ -13,7 +13,7 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.qos import QoSProfile
 
 from realant_bringup import robot_spec
-from test_servo_driver import Probe, log_of, start_driver
+from servo_probe import Probe, log_of, start_driver
 
 
 @pytest.mark.timeout(180)

@@ -7,7 +7,8 @@ goal equals its present position and torque is off.
 
 For tests, besides the firmware's fault injection (send_raw, cut_next_line, silent, unplug/replug):
 `drift_units_per_line` moves servos by whole units per 20 ms line regardless of torque (as if
-pushed), and `temperatures` are what the meas lines report.
+pushed), and `temperatures` are what the meas lines report. `received_lines` keeps every complete
+line the driver sent, with its '\n', across replugs.
 """
 import numpy as np
 
@@ -23,6 +24,15 @@ class RealAntFirmwareFake(RealAntFirmware):
         super().__init__(link_path, initial_units, temperatures)
         self.present = self.servo_goal.copy()
         self.drift_units_per_line = None
+        self.received_lines = []
+
+    def on_line(self, line):
+        self.received_lines.append(line)
+
+    def position_lines(self):
+        """The driver's position commands received so far, as bytes lines."""
+        with self.lock:
+            return [line for line in self.received_lines if line.startswith(b's')]
 
     def _power_on(self):
         super()._power_on()

@@ -510,7 +510,8 @@ def parse_arguments(argv):
         if isinstance(value, dict):
             # rcl would take a mapping as nested parameter names and the node would never see it.
             parser.error(f"--param '{override}': the value is a mapping; a parameter is a scalar or a list "
-                         f"(to pass it as text, quote it: --param '{match.group(1)}:{match.group(2)}:=\"{match.group(3)}\"')")
+                         "(to pass YAML text, make the value a quoted YAML string, e.g. "
+                         "--param 'learner:hyperparameters:=\"{batch_size: 64}\"')")
     if arguments.duration is not None and not arguments.duration > 0:
         parser.error(f'--duration must be a positive number of seconds, not {arguments.duration:g}')
     return arguments

@@ -143,7 +143,8 @@ class EpisodeLoggerNode(Node):
         self.declare_parameter('episode_status_topic', 'episode_status', ParameterDescriptor(
             description='episode events from the reward monitor (diagnostic_msgs/DiagnosticArray)'))
         self.declare_parameter('run_config', '', ParameterDescriptor(
-            description="the run's configuration (YAML or JSON text from the bringup), stored in each file"))
+            description="a note on the run (free text, e.g. YAML or JSON), stored in each file next to the "
+                        "parameter files it was started with"))
         self.declare_parameter('history_depth', 50, ParameterDescriptor(
             description='subscription queue depth (keep last), at least the publishers offer'))
         self.declare_parameter('queue_max_messages', 2000, ParameterDescriptor(

@@ -53,6 +53,8 @@ def joint_state_problem(joints: JointState) -> str:
         return f'{len(joints.position)} positions for {len(joints.name)} names'
     if len(joints.velocity) not in (0, len(joints.name)):
         return f'{len(joints.velocity)} velocities for {len(joints.name)} names'
+    if not (np.all(np.isfinite(joints.position)) and np.all(np.isfinite(joints.velocity))):
+        return 'non-finite position or velocity'
     return ''
 
 
@@ -104,6 +106,10 @@ class RealAntObservationSpec:
         if pose is None or twist is None or joints is None:
             return None
         frame = frame_vector(pose, twist, joints)
+        if not np.all(np.isfinite(frame)):
+            # Reported as such (the learner rejects it), but kept out of the stack: the next
+            # observations are built on the last good frames, not on this one.
+            return np.full(self.obs_dim, np.nan, dtype=np.float32)
         if not self.history:
             self.history.extend([frame] * self.frames)
         else:

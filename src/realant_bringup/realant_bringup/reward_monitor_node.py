@@ -29,8 +29,8 @@ every episode with `put_back_every_episode`, so each starts at the same
 place). If poses stop arriving mid-episode, the episode
 ends ('tracking_lost') and the servos are commanded to the neutral pose
 instead of acting on stale data. A pose or twist with a NaN or infinite
-value is rejected with a logged error, as if it had not arrived (so poses
-that stay broken end the episode the same way).
+value is rejected with a logged error, as if it had not arrived (so input
+that stays broken ends the episode the same way: tracking lost).
 """
 import math
 
@@ -70,7 +70,7 @@ class RewardMonitor(Node):
                                described("walk: m/s; the worst step reward is minus this"))
         self.declare_parameter('termination_penalty', defaults.termination_penalty,
                                described('charge a termination the worst reward of each step not run'))
-        self.declare_parameter('pose_timeout_s', 0.5, described('no pose this long mid-episode: tracking lost'))
+        self.declare_parameter('pose_timeout_s', 0.5, described('no usable pose and twist this long mid-episode: tracking lost'))
         self.declare_parameter('reset_duration_s', 1.0, described('servos held at neutral between episodes'))
         self.declare_parameter('start_pose_deg', [0.0], described(
             "pose an episode starts from, after the neutral one (8 angles, deg, JOINT_NAMES order; "
@@ -133,7 +133,7 @@ class RewardMonitor(Node):
         self.step = 0
         self.episode_return = 0.0
         self.last_step_ns = None        # stamp of the last step's observation
-        self.last_pose_clock_ns = None  # node clock when the last pose arrived
+        self.last_input_clock_ns = None  # node clock at the last usable pose and twist (a step could be made)
         self.reset_started_ns = None    # node clock when the reset phase began
         self.needs_put_back = False
 
@@ -148,7 +148,6 @@ class RewardMonitor(Node):
             self.rejected['poses'] += 1
             return
         self.poses.add(msg)
-        self.last_pose_clock_ns = self.get_clock().now().nanoseconds
 
     def _on_twist(self, twist: TwistStamped):
         """A step happens when a twist arrives: its pose (same stamp) came just before it."""
@@ -163,6 +162,7 @@ class RewardMonitor(Node):
             self.log.error('ignoring a twist with non-finite values: no step at its stamp')
             self.rejected['twists'] += 1
             return
+        self.last_input_clock_ns = self.get_clock().now().nanoseconds
         if self.last_step_ns is not None and stamp - self.last_step_ns < 0.9 * self.period_ns:
             return   # the camera runs faster than the control rate: one step per control period
         p, o, v = pose.pose.position, pose.pose.orientation, twist.twist.linear
@@ -187,8 +187,9 @@ class RewardMonitor(Node):
     def _tick(self):
         now = self.get_clock().now().nanoseconds
         if self.phase == 'running':
-            if self.last_pose_clock_ns is not None and now - self.last_pose_clock_ns > self.pose_timeout_ns:
-                self.get_logger().warn('no pose for too long: ending the episode and holding the robot still')
+            if self.last_input_clock_ns is not None and now - self.last_input_clock_ns > self.pose_timeout_ns:
+                self.get_logger().warn('no usable pose and twist for too long: ending the episode (tracking lost) '
+                                       'and commanding the neutral pose')
                 self._end_episode(self.get_clock().now().to_msg(), 0.0, terminated=True, reason='tracking_lost')
             return
         # reset phase: each pose of the reset sequence in turn (neutral, then the start pose),
@@ -216,7 +217,7 @@ class RewardMonitor(Node):
     def _start_episode(self, index):
         self.episode, self.phase = index, 'running'
         self.step, self.episode_return, self.last_step_ns = 0, 0.0, None
-        self.last_pose_clock_ns = self.get_clock().now().nanoseconds
+        self.last_input_clock_ns = self.get_clock().now().nanoseconds
         self.reset_started_ns = None
         if self.wait_for_learner:
             self.requested_episode = -1    # the learner asks again for the one after
@@ -250,8 +251,8 @@ class RewardMonitor(Node):
         now = self.get_clock().now().nanoseconds
         values = {'task': self.settings.task, 'phase': self.phase, 'episode': self.episode, 'step': self.step,
                   'return so far': f'{self.episode_return:.6g}',
-                  'pose age s': 'n/a' if self.last_pose_clock_ns is None
-                  else f'{(now - self.last_pose_clock_ns) / 1e9:.3f}',
+                  'input age s': 'n/a' if self.last_input_clock_ns is None
+                  else f'{(now - self.last_input_clock_ns) / 1e9:.3f}',
                   'rejected poses': self.rejected['poses'], 'rejected twists': self.rejected['twists'],
                   **{f'episodes ended {reason}': n for reason, n in sorted(self.episode_ends.items())}}
         self.diagnostics_pub.publish(diagnostic_array(

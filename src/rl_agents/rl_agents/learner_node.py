@@ -165,6 +165,8 @@ class Learner(Node):
                              desc=f'{self.algorithm} episodes', unit='ep', dynamic_ncols=True)
         if self.counters['pending_updates']:
             self._resume_training()
+            if not rclpy.ok():
+                return      # stopped again while training: the updates are still pending
         self._ask_for_episode()
 
     # --- the control loop ---
@@ -303,9 +305,10 @@ class Learner(Node):
         self.next_episode_pub.publish(Int64(data=-1))
         self.get_logger().info(f'the last run stopped while training: making its '
                                f'{self.counters["pending_updates"]} updates again')
-        metrics, _ = self._train_pending()
-        for key, value in metrics.items():
-            self.tensorboard.add_scalar(f'train/{key}', value, self.counters['env_steps'])
+        metrics, rate = self._train_pending()
+        records = read_episodes(self.run_dir)
+        if records and rclpy.ok():      # the interrupted round's episode, as _end_episode would have logged it
+            self._log_tensorboard(records[-1], metrics, rate)
 
     def _train(self, updates):
         """`updates` gradient steps in chunks, with a progress bar; stops early on shutdown."""

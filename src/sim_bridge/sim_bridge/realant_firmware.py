@@ -22,8 +22,8 @@ kinematic servo model with fault injection.
 Fault injection, for tests: `send_raw()` injects bytes, `cut_next_line()`
 sends only the first half of the next meas line (no line end, as when
 bytes are lost), `silent` stops all output and input handling, and
-unplug()/replug() (pty_device). `received_lines` keeps every complete line
-the driver sent, across replugs.
+unplug()/replug() (pty_device). Each complete line the driver sends goes to
+`on_line` (the tests' fake keeps them all; the simulator only counts them).
 """
 import time
 
@@ -63,7 +63,7 @@ class RealAntFirmware(PseudoSerialDevice):
         self.torque = False
         self.temperatures = np.array(temperatures if temperatures is not None else [35] * NUM_SERVOS, dtype=np.int64)
         self.silent = False
-        self.received_lines = []        # complete lines from the driver, with their '\n'
+        self.lines_received = 0         # complete lines from the driver, across replugs
         self.sent_meas = 0
         self._input = bytearray()
         self._cut_next = False
@@ -73,6 +73,9 @@ class RealAntFirmware(PseudoSerialDevice):
     def present_units(self, now: float, slots: int) -> np.ndarray:
         """The 8 present positions for a meas line at `now`, `slots` 20 ms slots after the last one."""
         raise NotImplementedError
+
+    def on_line(self, line: bytes):
+        """A complete line from the driver, with its '\\n' (called with self.lock held)."""
 
     # --- power ---
     def _power_on(self):
@@ -95,11 +98,6 @@ class RealAntFirmware(PseudoSerialDevice):
         with self.lock:
             self._cut_next = True
 
-    def position_lines(self):
-        """The driver's position commands received so far, as bytes lines."""
-        with self.lock:
-            return [line for line in self.received_lines if line.startswith(b's')]
-
     # --- the firmware ---
     def on_bytes(self, data: bytes):
         if self.silent:
@@ -109,7 +107,8 @@ class RealAntFirmware(PseudoSerialDevice):
             end = self._input.index(b'\n') + 1
             line = bytes(self._input[:end])
             del self._input[:end]
-            self.received_lines.append(line)
+            self.lines_received += 1
+            self.on_line(line)
             self.write(b'- recv: ' + line + b'\r\n')
             self._execute(line.decode('ascii', errors='replace'))
 

@@ -62,6 +62,11 @@ from sim_bridge.realant_firmware import SimulatedServoBoard
 from sim_bridge.realant_world import CameraSettings, RealAntWorld, WorldSettings
 
 
+# With a servo port, physics steps of 10 ms: the firmware's feedback lines come every 20 ms and should
+# each see positions that moved since the last, as the real servos' do.
+PORT_TICK_S = 0.01
+
+
 def stamp_from_seconds(seconds: float) -> Time:
     nanoseconds = int(round(seconds * 1e9))
     return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
@@ -76,13 +81,16 @@ class RealAntSim(Node):
         self.declare_parameter('lockstep_timeout_s', 1.0,
                                _doc('lockstep: wall seconds to wait for a joint command before stepping anyway'))
         self.declare_parameter('observation_latency_s', 0.1, _doc('delay between measurement and publication'))
-        self.declare_parameter('joint_position_noise_std', 0.0, _doc('rad, added to joint_states positions'))
-        self.declare_parameter('joint_velocity_noise_std', 0.0, _doc('rad/s, added to joint_states velocities'))
+        self.declare_parameter('joint_position_noise_std', 0.0, _doc(
+            'rad, added to joint_states positions (topics only; with servo_port the servos report quantised units)'))
+        self.declare_parameter('joint_velocity_noise_std', 0.0, _doc(
+            'rad/s, added to joint_states velocities (topics only)'))
         self.declare_parameter('image_noise_std', 0.0, _doc('grey levels of Gaussian noise added to each image'))
         self.declare_parameter('servo_deadband_units', 1.0, _doc('AX-12A compliance margin, position units'))
         self.declare_parameter('servo_torque_limit', 1.0, _doc('fraction of the 1.5 N·m stall torque'))
         self.declare_parameter('max_step_rad', 0.3, _doc(
-            "largest change of any servo goal per control period (rad), as servo_driver's max_step_rad; 0 = none"))
+            "largest change of any servo goal per control period (rad), as servo_driver's max_step_rad; 0 = none "
+            "(topics only: with servo_port, servo_driver's own limit applies)"))
         self.declare_parameter('physics_rate_hz', 1000.0, _doc('physics steps per simulated second'))
         self.declare_parameter('camera_width', 640, _doc('pixels'))
         self.declare_parameter('camera_height', 480, _doc('pixels'))
@@ -199,10 +207,20 @@ class RealAntSim(Node):
             self._measure_and_publish()
 
     def _run_behind_servo_port(self):
-        """Realtime, the servos behind the firmware's pseudo-terminal: 10 ms physics steps, the board
-        updated after each, the camera once per control period."""
-        tick = 0.01
+        """Realtime, the servos behind the firmware's pseudo-terminal: physics in PORT_TICK_S steps,
+        the board updated after each, the camera once per control period (rounded to whole ticks).
+
+        The board powers up with torque off, as the real one does; until the driver first speaks the
+        robot stands still on its stand (no physics), so it does not collapse before anyone drives it.
+        """
+        tick = PORT_TICK_S
         ticks_per_frame = max(1, int(round(self.period / tick)))
+        self.get_logger().info(f'waiting for a servo driver on {self.servo_port}')
+        while rclpy.ok():
+            with self.board.lock:
+                if self.board.lines_received:
+                    break
+            time.sleep(0.02)
         self._measure_and_publish()
         next_tick, ticks = time.monotonic(), 0
         while rclpy.ok():
