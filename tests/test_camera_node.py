@@ -14,7 +14,7 @@ import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import qos_profile_sensor_data
-from sensor_msgs.msg import CameraInfo, Image
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
 from conftest import spin_until
 from graph_common.camera_info_yaml import camera_info_to_dict, save_camera_info
@@ -147,6 +147,27 @@ def test_video_file_publishes_images_with_matching_camera_info(tmp_path, node_pr
     os.killpg(proc.pid, signal.SIGINT)
     assert wait_exit(proc, timeout=10) == 0
     assert 'Traceback' not in proc.log_path.read_text(), proc.log_path.read_text()
+
+
+def test_jpeg_quality_adds_a_compressed_stream_with_the_same_stamps(tmp_path, node_processes, probe):
+    frames = video_frames(6)
+    video = tmp_path / 'recording.avi'
+    write_video(video, frames)
+    compressed = []
+    probe.node.create_subscription(CompressedImage, 'camera/image_raw/compressed', compressed.append,
+                                   qos_profile_sensor_data)
+    proc = node_processes.start('graph_common', 'camera', '-p', f'device:={video}', '-p', 'fps:=30',
+                                '-p', 'jpeg_quality:=90')
+    assert probe.spin_until(lambda: len(compressed) >= 5 and len(probe.images) >= 5, timeout=30), \
+        proc.log_path.read_text()
+    assert compressed[0].format == 'bgr8; jpeg compressed bgr8' and compressed[0].header.frame_id == 'camera_optical_frame'
+    raw_stamps = {(m.header.stamp.sec, m.header.stamp.nanosec) for m in probe.images}
+    assert len(raw_stamps & {(m.header.stamp.sec, m.header.stamp.nanosec) for m in compressed}) >= 3
+    decoded = cv2.imdecode(np.frombuffer(bytes(compressed[-1].data), np.uint8), cv2.IMREAD_COLOR)
+    assert decoded.shape == (HEIGHT, WIDTH, 3)
+    errors = [np.abs(decoded.astype(np.float32) - frame.astype(np.float32)).mean() for frame in frames]
+    assert min(errors) < 5.0, errors
+    assert len(compressed[-1].data) < WIDTH * HEIGHT * 3 / 5       # what it is for
 
 
 def test_uncalibrated_camera_publishes_zero_k_and_warns(tmp_path, node_processes, probe):

@@ -13,6 +13,11 @@ What it publishes
   header: `frame_id` (REP 103 optical frame: z forward, x right, y down) and
   the capture time, taken when the frame reached this process, not when it
   was published, so consumers align by stamps, not arrival.
+- with `jpeg_quality` > 0 also `camera/image_raw/compressed`
+  (sensor_msgs/CompressedImage, same header, format 'bgr8; jpeg compressed
+  bgr8' as image_transport's compressed plugin writes it): what the episode
+  logger records of a 1280×720 camera at 60 fps, where raw frames would be
+  166 MB/s (see realant_real_train.yaml).
 - CameraInfo comes from `camera_info_url`, a calibration YAML (plain path or
   file:// URL) written by `calibrate_camera` or ROS's camera_calibration. A
   file that fails validation, or that is for another resolution than the
@@ -41,7 +46,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
-from sensor_msgs.msg import CameraInfo, Image
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
 from graph_common.camera_info_yaml import load_camera_info
 from graph_common.diagnostics import key_values
@@ -132,6 +137,8 @@ class CameraNode(Node):
             "calibration YAML (path or file:// URL); '' publishes an uncalibrated CameraInfo (zero K)"))
         self.declare_parameter('encoding', 'bgr8', described(
             f'image encoding: {", ".join(ENCODING_CONVERSIONS)}'))
+        self.declare_parameter('jpeg_quality', 0, described(
+            'also publish camera/image_raw/compressed as JPEG of this quality (1-100; 0 = no compressed stream)'))
 
         self.device = self.get_parameter('device').value
         self.requested_width = self.get_parameter('width').value
@@ -144,6 +151,7 @@ class CameraNode(Node):
         self.frame_id = self.get_parameter('frame_id').value
         self.camera_info_url = self.get_parameter('camera_info_url').value
         self.encoding = self.get_parameter('encoding').value
+        self.jpeg_quality = self.get_parameter('jpeg_quality').value
         self.is_file = not is_video_device(self.device)
 
         if self.encoding not in ENCODING_CONVERSIONS:
@@ -151,6 +159,8 @@ class CameraNode(Node):
                               f"(use one of {', '.join(ENCODING_CONVERSIONS)})")
         if not self.requested_fps > 0:
             raise CameraError(f'parameter fps must be positive, got {self.requested_fps:g}')
+        if not 0 <= self.jpeg_quality <= 100:
+            raise CameraError(f'parameter jpeg_quality must be 0 (off) or 1-100, got {self.jpeg_quality}')
         if len(self.fourcc) not in (0, 4):
             raise CameraError(f"parameter fourcc '{self.fourcc}' must be four characters (e.g. MJPG) or empty")
 
@@ -196,6 +206,10 @@ class CameraNode(Node):
 
         self.image_publisher = self.create_publisher(Image, 'camera/image_raw', qos_profile_sensor_data)
         self.camera_info_publisher = self.create_publisher(CameraInfo, 'camera/camera_info', qos_profile_sensor_data)
+        self.compressed_publisher = None
+        if self.jpeg_quality:
+            self.compressed_publisher = self.create_publisher(CompressedImage, 'camera/image_raw/compressed',
+                                                              qos_profile_sensor_data)
         self.diagnostics_publisher = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
 
         # Counters shared between the capture thread and the diagnostics timer.
@@ -317,6 +331,11 @@ class CameraNode(Node):
         self.capture = None
 
     def publish_frame(self, frame, stamp):
+        compressed = None
+        if self.compressed_publisher is not None:      # from OpenCV's BGR frame, before any conversion
+            ok, jpeg = cv2.imencode('.jpg', frame, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
+            if ok:
+                compressed = CompressedImage(format='bgr8; jpeg compressed bgr8', data=jpeg.tobytes())
         conversion = ENCODING_CONVERSIONS[self.encoding]
         if conversion is not None:
             frame = cv2.cvtColor(frame, conversion)
@@ -327,6 +346,9 @@ class CameraNode(Node):
         try:
             self.image_publisher.publish(image)
             self.camera_info_publisher.publish(self.camera_info)
+            if compressed is not None:
+                compressed.header = image.header
+                self.compressed_publisher.publish(compressed)
         except Exception:
             # Ctrl-C shuts the context down from the signal handler, possibly mid-publish;
             # that is the end of capture, not an error. Anything else is.

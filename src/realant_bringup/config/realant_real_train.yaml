@@ -20,6 +20,7 @@ bringup:
     fps: 60
     fourcc: MJPG
     camera_info_url: camera_calibration.yaml   # written by calibrate_camera
+    jpeg_quality: 90            # camera/image_raw/compressed too: what the episode logger records (below)
 
 /**/servo_driver:
   ros__parameters:
@@ -60,3 +61,6 @@ bringup:
   ros__parameters:
     output_dir: runs
     run_id: real
+    # Raw 1280×720 frames at 60 fps are 166 MB/s (1.7 GB per 10 s episode); the JPEG stream beside
+    # them is what goes to MCAP (docs/BENCHMARKS.md, "Episode logger").
+    exclude_topics: ["camera/image_raw"]
