@@ -174,7 +174,7 @@ class DynamixelAX12Fake(PseudoSerialDevice):
                 self._execute(packet)
 
     def _execute(self, packet: bytes):
-        servo_id, length, instruction = packet[2], packet[3], packet[4]
+        servo_id, instruction = packet[2], packet[4]
         params = packet[5:-1]
         if checksum(packet[2:-1]) != packet[-1]:
             if servo_id in self.tables:
