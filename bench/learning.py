@@ -254,6 +254,43 @@ def results_markdown(runs):
     return '\n'.join(rows) + '\n'
 
 
+def plot_seeds(out_dir, algo, tasks, seeds, target_minutes=10.0):
+    """out_dir/<algo>-seeds.png: per task, each seed's 3-episode mean of full-length returns over minutes
+    of practice, the threshold, and the real robot's 10-minute mark. None if no run has data."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    length = episode_length()
+    runs = {(task, seed): read_records(out_dir / f'{task}-{algo}-s{seed}') for task in tasks for seed in seeds}
+    if not any(runs.values()):
+        return None
+    fig, axes = plt.subplots(1, len(tasks), figsize=(5 * len(tasks), 4), dpi=100, squeeze=False)
+    for ax, task in zip(axes[0], tasks):
+        for seed in seeds:
+            records = runs[(task, seed)]
+            if len(records) < WINDOW:
+                continue
+            minutes = np.cumsum([r['steps'] for r in records]) / 20.0 / 60.0
+            returns = np.array([full_length_return(r, length) for r in records])
+            means = np.convolve(returns, np.ones(WINDOW) / WINDOW, mode='valid')
+            reached = minutes_to_threshold(records, THRESHOLDS[task], length=length)
+            ax.plot(minutes[WINDOW - 1:], means, '-', lw=1.5,
+                    label=f'seed {seed}: ' + (f'{reached:.1f} min' if reached is not None
+                                              else f'not reached in {len(records)} episodes'))
+        ax.axhline(THRESHOLDS[task], color='k', ls='--', lw=1, label=f'threshold {THRESHOLDS[task]:g}')
+        ax.axvline(target_minutes, color='tab:red', ls=':', lw=1, label=f'{target_minutes:g} min (real robot)')
+        ax.set_title(f'{algo} on {task}')
+        ax.set_xlabel('practice (minutes at 20 Hz)')
+        ax.grid(alpha=0.3)
+        ax.legend(loc='lower right', fontsize='small')
+    axes[0][0].set_ylabel(f'mean of {WINDOW} full-length returns')
+    fig.tight_layout()
+    path = out_dir / f'{algo}-seeds.png'
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def stop_on_signal(signum, frame):
     raise KeyboardInterrupt(f'signal {signum}')
 
@@ -343,6 +380,7 @@ def main():
                 'median_minutes_to_threshold': float(np.median([m for m in reached if m is not None]))
                 if any(m is not None for m in reached) else None}
     plots = [plot_task(args.out, task, seed, args.algos) for task in args.tasks for seed in args.seeds]
+    plots += [plot_seeds(args.out, algo, args.tasks, args.seeds) for algo in args.algos]
     tables = args.out / 'results.md'      # the tables docs/BENCHMARKS.md shows, from the runs' results
     tables.write_text(results_markdown(runs))
     print(json.dumps({'bench': 'learning', 'date': time.strftime('%Y-%m-%d'), 'machine': platform.node(),

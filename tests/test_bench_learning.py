@@ -55,6 +55,9 @@ def test_the_task_plot_draws_the_runs_that_have_episodes(tmp_path):
     path = learning.plot_task(tmp_path, 'turn', 0, ['redq', 'td3'])      # td3 has no run: left out
     assert path == tmp_path / 'turn-s0.png' and path.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
     assert learning.plot_task(tmp_path, 'walk', 0, ['redq']) is None
+    path = learning.plot_seeds(tmp_path, 'redq', ['stand', 'turn'], [0, 1])    # only turn seed 0 has a run
+    assert path == tmp_path / 'redq-seeds.png' and path.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    assert learning.plot_seeds(tmp_path, 'sac', ['turn'], [0]) is None
 
 
 def test_a_run_resumed_over_two_calls_reports_their_wall_time_together(tmp_path, monkeypatch):
