@@ -193,14 +193,14 @@ class Learner(Node):
             return
         self.pending = None
         if observation is None or not np.all(np.isfinite(observation)):
-            if observation is None:
-                self.log.warn(f'step {step.step}: observation incomplete after 0.25 s; the last command stands')
-            else:
+            if observation is not None:
                 self.log.error(f'step {step.step}: observation has non-finite values; not acted on, not stored')
             if step.done:
                 self._end_without_observation(step)    # the episode still ends, or the monitor waits forever
-            else:
-                self.skipped_steps += 1
+                return
+            if observation is None:
+                self.log.warn(f'step {step.step}: observation incomplete after 0.25 s; the last command stands')
+            self.skipped_steps += 1
             return
         self._step(np.concatenate([observation, self.past_actions.ravel()]), step)
 
