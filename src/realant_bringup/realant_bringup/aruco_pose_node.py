@@ -169,7 +169,7 @@ class ArucoPose(Node):
             if samples:
                 values[f'{name}_median'] = round(float(np.median(samples)), 3)
                 values[f'{name}_p99'] = round(float(np.percentile(samples, 99)), 3)
-        status = diagnostic_status(f'{self.get_fully_qualified_name()}: torso tracking', OK if tracking else WARN,
+        status = diagnostic_status(f'{self.get_name()}: torso tracking', OK if tracking else WARN,
                                    'tracking' if tracking else f'no pose ({self.last_status})', values, 'camera')
         self.diagnostics_pub.publish(diagnostic_array(self.get_clock().now().to_msg(), status))
 

@@ -257,7 +257,7 @@ class RewardMonitor(Node):
                   **{f'episodes ended {reason}': n for reason, n in sorted(self.episode_ends.items())}}
         self.diagnostics_pub.publish(diagnostic_array(
             self.get_clock().now().to_msg(),
-            diagnostic_status(f'{self.get_fully_qualified_name()}: episodes', level, message, values)))
+            diagnostic_status(f'{self.get_name()}: episodes', level, message, values)))
 
     def _publish_status(self, stamp, reward, terminated=False, truncated=False, reason=''):
         step = EpisodeStep(self.episode, self.step, reward, self.episode_return, terminated, truncated, reason,

@@ -348,7 +348,7 @@ class Learner(Node):
                   'skipped steps': self.skipped_steps}
         self.diagnostics_pub.publish(diagnostic_array(
             self.get_clock().now().to_msg(),
-            diagnostic_status(f'{self.get_fully_qualified_name()}: learning', level, message, values,
+            diagnostic_status(f'{self.get_name()}: learning', level, message, values,
                               str(self.run_dir))))
 
     def _log_tensorboard(self, record, metrics, updates_per_second):

@@ -20,7 +20,8 @@ import numpy as np
 
 from realant_bringup.ax12 import CENTER_UNITS, NO_LOAD_SPEED_RAD_S, STALL_TORQUE_NM, UNITS_PER_RAD
 
-__all__ = ['AX12Parameters', 'AX12ServoBank', 'CENTER_UNITS', 'UNITS_PER_RAD', 'quantize']
+__all__ = ['AX12Parameters', 'AX12ServoBank', 'CENTER_UNITS', 'UNITS_PER_RAD', 'angle_to_units', 'quantize',
+           'units_to_angle']
 
 
 @dataclass
@@ -33,10 +34,18 @@ class AX12Parameters:
     gear_damping: float = 0.03                                  # N·m·s/rad
 
 
+def angle_to_units(angle, zero_angle):
+    """Joint angles as the servo's integer position units, 0-1023, 512 at `zero_angle`."""
+    return np.clip(np.round((np.asarray(angle) - zero_angle) * UNITS_PER_RAD) + CENTER_UNITS, 0, 1023)
+
+
+def units_to_angle(units, zero_angle):
+    return zero_angle + (np.asarray(units) - CENTER_UNITS) / UNITS_PER_RAD
+
+
 def quantize(angle, zero_angle):
-    """Round joint angles to the servo's position units (512 at `zero_angle`)."""
-    units = np.clip(np.round((angle - zero_angle) * UNITS_PER_RAD) + CENTER_UNITS, 0, 1023)
-    return zero_angle + (units - CENTER_UNITS) / UNITS_PER_RAD
+    """Round joint angles to what the servo can represent."""
+    return units_to_angle(angle_to_units(angle, zero_angle), zero_angle)
 
 
 class AX12ServoBank:

@@ -29,7 +29,7 @@ import time
 
 import numpy as np
 
-from sim_bridge.ax12_servo import CENTER_UNITS, UNITS_PER_RAD
+from sim_bridge.ax12_servo import CENTER_UNITS, angle_to_units, units_to_angle
 from sim_bridge.pty_device import PseudoSerialDevice
 
 NUM_SERVOS = 8
@@ -171,14 +171,14 @@ class SimulatedServoBoard(RealAntFirmware):
 
     def goal_angles(self) -> np.ndarray:
         with self.lock:
-            return self.zero_angles + (self.servo_goal - CENTER_UNITS) / UNITS_PER_RAD
+            return units_to_angle(self.servo_goal, self.zero_angles)
 
     def torque_enabled(self) -> bool:
         with self.lock:
             return self.torque
 
     def set_present_angles(self, angles):
-        units = np.clip(np.round((np.asarray(angles) - self.zero_angles) * UNITS_PER_RAD) + CENTER_UNITS, 0, 1023)
+        units = angle_to_units(angles, self.zero_angles)
         with self.lock:
             self._present = units
 
