@@ -24,6 +24,7 @@ setup(
             'camera = graph_common.camera_node:main',
             'bringup = graph_common.bringup:main',
             'episode_logger = graph_common.episode_logger_node:main',
+            'mcap_play = graph_common.mcap_play:main',
         ],
     },
 )

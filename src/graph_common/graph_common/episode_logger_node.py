@@ -40,7 +40,6 @@ starts with '_') only with `include_hidden_topics`.
 """
 import datetime
 import functools
-import importlib
 import json
 import sys
 import time
@@ -59,7 +58,8 @@ from rclpy.serialization import deserialize_message
 from graph_common import episode_status
 from graph_common.diagnostics import key_values
 from graph_common.mcap_episode_writer import EpisodeEvent, EpisodeRecorder, TopicRecord, offered_qos_profiles_yaml
-from graph_common.msg_definitions import full_definition
+from graph_common.msg_definitions import full_definition, message_class
+from graph_common.qos_matching import adapted_qos
 from graph_common.spinning import run_node
 
 EPISODE_STATUS_NAME = episode_status.STATUS_NAME
@@ -74,12 +74,6 @@ class LoggerConfigError(ValueError):
 
 def utc_run_id() -> str:
     return datetime.datetime.now(datetime.timezone.utc).strftime('%Y%m%dT%H%M%SZ')
-
-
-def message_class(type_name: str):
-    """'sensor_msgs/msg/Image' -> the generated Python class (ImportError/AttributeError if absent)."""
-    package, interface, name = type_name.split('/')
-    return getattr(importlib.import_module(f'{package}.{interface}'), name)
 
 
 @dataclass
@@ -260,16 +254,6 @@ class EpisodeLoggerNode(Node):
             else:
                 self._start_recording(topic, types, publishers)
 
-    @staticmethod
-    def adapted_qos(publishers, depth: int):
-        """rosbag2's rule: the most demanding QoS that every publisher can still match."""
-        reliable = all(p.qos_profile.reliability == ReliabilityPolicy.RELIABLE for p in publishers)
-        transient = all(p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in publishers)
-        depth = max([depth] + [p.qos_profile.depth for p in publishers])
-        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
-                          reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-                          durability=DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE)
-
     def _start_recording(self, topic, types, publishers):
         if len(types) != 1 and topic not in self.skipped_topics:
             self.skipped_topics.add(topic)
@@ -284,7 +268,7 @@ class EpisodeLoggerNode(Node):
                 self.skipped_topics.add(topic)
                 self.get_logger().error(f'cannot record {topic}: {error}')
             return
-        qos = self.adapted_qos(publishers, self.history_depth)
+        qos = adapted_qos([p.qos_profile for p in publishers], self.history_depth)
         self._subscribe(topic, type_name, msg_class, qos, functools.partial(self.on_message, topic))
 
     def _announce(self, topic, type_name, publishers):
@@ -313,7 +297,7 @@ class EpisodeLoggerNode(Node):
             return
         self.get_logger().info(f'{topic}: a publisher offers a QoS the subscription cannot match; resubscribing')
         self.destroy_subscription(recording.subscription)
-        qos = self.adapted_qos(publishers, recording.qos.depth)
+        qos = adapted_qos([p.qos_profile for p in publishers], recording.qos.depth)
         self._subscribe(topic, recording.type_name, recording.msg_class, qos, recording.callback)
 
     def _refresh_status_qos(self):

@@ -58,6 +58,13 @@ def split_type_name(type_name: str):
     return match.group(1), match.group(2)
 
 
+def message_class(type_name: str):
+    """'sensor_msgs/msg/Image' -> the generated Python class; ValueError for a malformed name,
+    ImportError or AttributeError when the type is not installed."""
+    package, name = split_type_name(type_name)
+    return getattr(importlib.import_module(f'{package}.msg'), name)
+
+
 def find_msg_file(package: str, type_name: str):
     """Path of <share>/<package>/msg/<type_name>.msg through the ament index, or None."""
     try:

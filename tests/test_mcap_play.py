@@ -1,0 +1,199 @@
+"""mcap_play, the embedded default's `ros2 bag play`: recorded bytes back onto DDS, at the recorded pace.
+
+The files are written with the episode logger's own writer (graph_common.mcap_episode_writer), so they
+are laid out exactly as the logger's; the player runs as its own process, over real Fast DDS.
+"""
+import time
+
+import pytest
+from geometry_msgs.msg import PoseStamped
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Bool
+
+from graph_common import mcap_play
+from graph_common.mcap_episode_writer import EpisodeFile, TopicRecord, offered_qos_profiles_yaml
+from graph_common.msg_definitions import full_definition
+from graph_common.qos_matching import adapted_qos, qos_profiles_from_yaml
+
+RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+BEST_EFFORT = QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT)
+START_NS = 100_000_000_000          # the recording starts at t = 100 s
+STEP_NS = 50_000_000                # 20 Hz
+
+
+def record(topic, type_name, qos):
+    return TopicRecord(topic, type_name, full_definition(type_name), offered_qos_profiles_yaml([qos]))
+
+
+POSE = record('/rec/pose', 'geometry_msgs/msg/PoseStamped', RELIABLE)
+ESTOP = record('/rec/estop', 'std_msgs/msg/Bool', LATCHED)
+CLOCK = record('/clock', 'rosgraph_msgs/msg/Clock', BEST_EFFORT)
+
+
+def pose_bytes(i):
+    message = PoseStamped()
+    message.header.frame_id = 'arena'
+    message.header.stamp.sec, message.header.stamp.nanosec = divmod(START_NS + i * STEP_NS, 1_000_000_000)
+    message.pose.position.x = 0.01 * i
+    message.pose.orientation.w = 1.0
+    return serialize_message(message)
+
+
+def write_episode(path, poses, first_pose=0, start_ns=START_NS, finish=True, chunk_size=1 << 20):
+    """An episode file: `poses` poses at 20 Hz, the latched estop first, a recorded /clock far off."""
+    episode = EpisodeFile(path, chunk_size)
+    estop = Bool(data=True)
+    episode.write(ESTOP, serialize_message(estop), start_ns, start_ns, 0)
+    for k in range(poses):
+        t = start_ns + k * STEP_NS
+        episode.write(POSE, pose_bytes(first_pose + k), t, t, k)
+        clock = Clock()
+        clock.clock.sec = 999                   # never a time the player's own /clock gives
+        episode.write(CLOCK, serialize_message(clock), t, t, k)
+    if finish:
+        episode.finish({'episode': 0})
+    else:
+        episode.stream.flush()
+        episode.abandon()                       # as a crashed recorder leaves it: no summary, no footer
+    return [pose_bytes(first_pose + k) for k in range(poses)]
+
+
+def test_qos_is_read_back_from_the_logger_metadata_and_adapted_like_rosbag2():
+    profiles = qos_profiles_from_yaml(offered_qos_profiles_yaml([LATCHED, BEST_EFFORT]))
+    assert [(p.reliability, p.durability, p.depth) for p in profiles] == [
+        (ReliabilityPolicy.RELIABLE, DurabilityPolicy.TRANSIENT_LOCAL, 1),
+        (ReliabilityPolicy.BEST_EFFORT, DurabilityPolicy.VOLATILE, 5)]
+    mixed = adapted_qos(profiles)
+    assert (mixed.reliability, mixed.durability, mixed.history) == (
+        ReliabilityPolicy.BEST_EFFORT, DurabilityPolicy.VOLATILE, HistoryPolicy.KEEP_LAST)
+    latched = adapted_qos(qos_profiles_from_yaml(offered_qos_profiles_yaml([LATCHED, LATCHED])), depth=1)
+    assert (latched.reliability, latched.durability, latched.depth) == (
+        ReliabilityPolicy.RELIABLE, DurabilityPolicy.TRANSIENT_LOCAL, 1)
+    assert adapted_qos([]).durability == DurabilityPolicy.VOLATILE
+    # rosbag2 before Jazzy (Humble, Iron) wrote the policies as numbers.
+    humble = qos_profiles_from_yaml('- history: 1\n  depth: 7\n  reliability: 2\n  durability: 1\n')
+    assert (humble[0].reliability, humble[0].durability, humble[0].depth) == (
+        ReliabilityPolicy.BEST_EFFORT, DurabilityPolicy.TRANSIENT_LOCAL, 7)
+    with pytest.raises(ValueError, match='reliability'):
+        qos_profiles_from_yaml('- depth: 1\n  durability: volatile\n')
+
+
+def test_an_unfinished_file_is_read_up_to_its_cut(tmp_path):
+    path = tmp_path / 'episode_0000.mcap'
+    written = write_episode(path, 30, finish=False, chunk_size=256)
+    recording = mcap_play.open_recording(path)
+    assert not recording.finished
+    played = [data for _, _, data in recording.messages({'/rec/pose'})]
+    # Every complete chunk is readable; only what was still in the writer's buffer is lost.
+    assert 20 <= len(played) < 30 and played == written[:len(played)]
+    assert recording.topic_counts['/rec/pose'] == len(played)
+
+    cut = tmp_path / 'cut.mcap'                 # and a file cut in the middle of a chunk
+    data = path.read_bytes()
+    cut.write_bytes(data[:len(data) - 100])
+    shorter = [d for _, _, d in mcap_play.open_recording(cut).messages({'/rec/pose'})]
+    assert 0 < len(shorter) < len(played) and shorter == written[:len(shorter)]
+
+
+def test_bad_input_is_refused_with_a_message_naming_it(tmp_path, capsys):
+    not_mcap = tmp_path / 'notes.mcap'
+    not_mcap.write_text('not a recording')
+    assert mcap_play.main([str(not_mcap)]) == 1
+    assert f'{not_mcap} is not an MCAP file' in capsys.readouterr().err
+    assert mcap_play.main([str(tmp_path / 'missing.mcap')]) == 1
+    assert 'missing.mcap does not exist' in capsys.readouterr().err
+    empty = tmp_path / 'empty_run'
+    empty.mkdir()
+    assert mcap_play.main([str(empty)]) == 1
+    assert 'holds no .mcap files' in capsys.readouterr().err
+    good = tmp_path / 'episode_0000.mcap'
+    write_episode(good, 3)
+    assert mcap_play.main([str(good), '--topics', '/nothing/here']) == 1
+    assert 'nothing to play' in capsys.readouterr().err
+    for bad in (['--rate', '0'], ['--clock', '-5'], ['--remap', '/a/b']):
+        with pytest.raises(SystemExit) as exit_info:
+            mcap_play.main([str(good), *bad])
+        assert exit_info.value.code == 2
+    assert '--remap /a/b' in capsys.readouterr().err
+
+
+class Listener:
+    """Raw subscriptions that note each message's bytes (or Clock) and its arrival time."""
+
+    def __init__(self, context, tmp_node_name='mcap_play_listener'):
+        from rclpy.node import Node
+        self.node = Node(tmp_node_name, context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.received = {}
+
+    def listen(self, topic, msg_class, qos, raw=True):
+        self.received[topic] = []
+        self.node.create_subscription(msg_class, topic,
+                                      lambda m: self.received[topic].append((time.monotonic(), m)), qos, raw=raw)
+
+    def spin_while(self, proc, timeout, until=lambda: False):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and proc.poll() is None and not until():
+            self.executor.spin_once(timeout_sec=0.005)
+        for _ in range(50):                      # what is still on its way after the player exits
+            self.executor.spin_once(timeout_sec=0.01)
+
+
+def test_player_sends_the_recorded_bytes_at_the_recorded_pace_with_its_clock_and_qos(
+        node_processes, rclpy_context, tmp_path):
+    path = tmp_path / 'episode_0000.mcap'
+    written = write_episode(path, 40)            # 2 s of poses
+    listener = Listener(rclpy_context)
+    listener.listen('/rec/pose', PoseStamped, RELIABLE)
+    listener.listen('/clock', Clock, BEST_EFFORT, raw=False)
+    proc = node_processes.start('graph_common', 'mcap_play', name='mcap_play',
+                                args=[str(path), '--rate', '2', '--clock', '100', '--delay', '1.5'])
+    listener.spin_while(proc, 20, until=lambda: len(listener.received['/rec/pose']) >= 5)
+    # Subscribed after the latched estop went out: only a transient-local publisher still has it.
+    listener.listen('/rec/estop', Bool, LATCHED)
+    listener.spin_while(proc, 20)
+    assert proc.wait(10) == 0, proc.log_path.read_text()
+
+    poses = listener.received['/rec/pose']
+    assert [data for _, data in poses] == written
+    span = poses[-1][0] - poses[0][0]
+    assert 0.75 < span < 1.6, f'39 steps of 50 ms at rate 2 should take 0.975 s, took {span:.3f} s'
+    assert len(listener.received['/rec/estop']) == 1
+
+    clocks = [m.clock.sec * 10**9 + m.clock.nanosec for _, m in listener.received['/clock']]
+    assert len(clocks) >= 50, f'/clock at 100 Hz for ~1 s of playback: {len(clocks)} messages'
+    assert all(START_NS <= c <= START_NS + 40 * STEP_NS for c in clocks), 'the recorded /clock was played'
+    assert clocks == sorted(clocks) and clocks[-1] - clocks[0] > 1_500_000_000
+    assert 'done: 41 messages published' in proc.log_path.read_text()
+
+
+def test_a_run_folder_plays_back_to_back_with_remapping_and_an_unfinished_episode(
+        node_processes, rclpy_context, tmp_path):
+    run = tmp_path / 'run'
+    run.mkdir()
+    first = write_episode(run / 'episode_0000.mcap', 10)
+    # The second episode's recorder crashed; its times also restart (a resumed run's new clock).
+    second = write_episode(run / 'episode_0001.mcap', 20, first_pose=10, start_ns=START_NS // 2,
+                           finish=False, chunk_size=256)
+    listener = Listener(rclpy_context)
+    listener.listen('/replay/pose', PoseStamped, RELIABLE)
+    proc = node_processes.start('graph_common', 'mcap_play', name='mcap_play',
+                                args=[str(run), '--rate', '4', '--topics', '/rec/pose',
+                                      '--remap', '/rec/pose:=/replay/pose', '--delay', '1.5', '--quiet'])
+    listener.spin_while(proc, 30)
+    log = proc.log_path.read_text()
+    assert proc.wait(10) == 0, log
+    assert 'episode_0001.mcap was never finished' in log
+    received = [data for _, data in listener.received['/replay/pose']]
+    assert received[:10] == first
+    tail = received[10:]
+    assert 10 <= len(tail) < 20 and tail == second[:len(tail)]
+    arrivals = [t for t, _ in listener.received['/replay/pose']]
+    # Back to back: the new episode's first pose follows the last one by no more than a step, although
+    # its recorded times lie 50 s before them.
+    assert arrivals[10] - arrivals[9] < 0.2
