@@ -1,9 +1,14 @@
 """End to end: the whole RealAnt training graph in lockstep, every episode to MCAP, and a resumed run."""
 import json
 import subprocess
+import time
 from pathlib import Path
 
+import numpy as np
 import pytest
+from geometry_msgs.msg import PoseStamped
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
@@ -66,8 +71,39 @@ def read_mcap(path: Path):
     return header, topics, metadata, statuses
 
 
+def recorded_poses(path: Path) -> dict:
+    with open(path, 'rb') as f:
+        reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
+        return {(pose.header.stamp.sec, pose.header.stamp.nanosec): pose.pose.position
+                for _, _, _, pose in reader.iter_decoded_messages(topics=['/realant/pose'])}
+
+
+def poses_from_replayed_camera(context, node_processes, path: Path) -> dict:
+    """Run aruco_pose again on the camera stream recorded in `path`, replayed by mcap_play with /clock."""
+    node = Node('replay_listener', context=context)
+    poses = {}
+    node.create_subscription(PoseStamped, '/replay/pose', lambda m: poses.setdefault(
+        (m.header.stamp.sec, m.header.stamp.nanosec), m.pose.position), 50)
+    node_processes.start('realant_bringup', 'aruco_pose', '-p', 'use_sim_time:=true', '-r', 'pose:=/replay/pose',
+                         '-r', 'twist:=/replay/twist', namespace='/realant')
+    player = node_processes.start('graph_common', 'mcap_play', name='mcap_play', args=[
+        str(path), '--clock', '--topics', '/realant/camera/image_raw', '/realant/camera/camera_info',
+        '--delay', '3', '--quiet'])
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and player.poll() is None:
+        executor.spin_once(timeout_sec=0.05)
+    end = time.monotonic() + 2                 # the last frames' poses
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.05)
+    assert player.wait(10) == 0, player.log_path.read_text()
+    node.destroy_node()
+    return poses
+
+
 @pytest.mark.timeout(600)
-def test_training_graph_logs_every_episode_and_resumes(ros_domain, tmp_path):
+def test_training_graph_logs_every_episode_and_resumes(ros_domain, rclpy_context, node_processes, tmp_path):
     result = run_graph(tmp_path, episodes=2)
     assert result.returncode == 0, result.stdout + result.stderr
     run = tmp_path / 'run'
@@ -89,6 +125,15 @@ def test_training_graph_logs_every_episode_and_resumes(ros_domain, tmp_path):
                                                                     for kv in done[0].status[0].values)['return']))
     records = [json.loads(line) for line in (run / 'episodes.jsonl').read_text().splitlines()]
     assert [r['episode'] for r in records] == [0, 1]
+
+    # A recorded episode replays: aruco_pose, run again on the camera stream mcap_play puts back, finds
+    # the poses the graph found (same image stamps; the smoother starts afresh, hence the tolerance).
+    recorded = recorded_poses(finished[1])
+    replayed = poses_from_replayed_camera(rclpy_context, node_processes, finished[1])
+    assert len(recorded) >= 10 and set(replayed) == set(recorded), (len(recorded), len(replayed))
+    error = [np.linalg.norm([replayed[k].x - recorded[k].x, replayed[k].y - recorded[k].y,
+                             replayed[k].z - recorded[k].z]) for k in recorded]
+    assert np.median(error) < 0.002, error
     assert records[0]['warmup'] and not records[1]['warmup'] and records[1]['updates'] > 0
     assert (run / 'learning_curve.png').stat().st_size > 1000
     assert list((run / 'checkpoints').glob('ckpt_*'))
