@@ -197,3 +197,23 @@ def test_a_run_folder_plays_back_to_back_with_remapping_and_an_unfinished_episod
     # Back to back: the new episode's first pose follows the last one by no more than a step, although
     # its recorded times lie 50 s before them.
     assert arrivals[10] - arrivals[9] < 0.2
+
+
+def recording_summary_chunks(path):
+    from mcap.reader import make_reader
+    with open(path, 'rb') as f:
+        return sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+
+
+def test_a_damaged_chunk_stops_the_playback_with_an_error_naming_the_file(tmp_path):
+    path = tmp_path / 'episode_0000.mcap'
+    write_episode(path, 30, chunk_size=256)
+    recording = mcap_play.open_recording(path)         # the summary is intact
+    chunk = recording_summary_chunks(path)[1]
+    data = bytearray(path.read_bytes())
+    # A Chunk record: opcode, length, start and end times, size, CRC, compression 'zstd', records length
+    # (53 bytes), then the compressed records. One byte of those is flipped.
+    data[chunk.chunk_start_offset + 53 + 8] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with pytest.raises(mcap_play.RecordingError, match=f'{path} is damaged'):
+        list(recording.messages({'/rec/pose'}))

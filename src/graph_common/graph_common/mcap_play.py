@@ -85,8 +85,8 @@ class Recording:
             try:
                 for _, channel, message in reader.iter_messages(topics=list(topics), log_time_order=True):
                     yield channel.topic, message.log_time, message.data
-            except (McapError, ValueError) as error:        # the CRC check raises ValueError
-                raise RecordingError(f'{self.path} is damaged: {error}') from error
+            except Exception as error:      # McapError, the CRC check's ValueError, zstd's own errors
+                raise RecordingError(f'{self.path} is damaged: {type(error).__name__}: {error}') from error
 
 
 def _channel(record) -> Channel:
