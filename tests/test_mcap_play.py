@@ -1,5 +1,8 @@
 """mcap_play, the embedded default's `ros2 bag play`: recorded bytes back onto DDS, at the recorded pace.
 
+The player runs with `--delay 5`: on a loaded machine Fast DDS's first discovery announcements can be
+missed, and the next come 3 s later; messages sent before the test's subscriptions match are lost.
+
 The files are written with the episode logger's own writer (graph_common.mcap_episode_writer), so they
 are laid out exactly as the logger's; the player runs as its own process, over real Fast DDS.
 """
@@ -16,11 +19,15 @@ from std_msgs.msg import Bool
 from graph_common import mcap_play
 from graph_common.mcap_episode_writer import EpisodeFile, TopicRecord, offered_qos_profiles_yaml
 from graph_common.msg_definitions import full_definition
-from graph_common.qos_matching import adapted_qos, qos_profiles_from_yaml
+from graph_common.qos_matching import adapted_qos, qos_profiles_from_yaml, replay_qos
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 BEST_EFFORT = QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT)
+# The test's own subscriptions keep everything until the test spins: a loaded CI machine may let the
+# player run ahead of them.
+DEEP = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+DEEP_BEST_EFFORT = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
 START_NS = 100_000_000_000          # the recording starts at t = 100 s
 STEP_NS = 50_000_000                # 20 Hz
 
@@ -44,36 +51,47 @@ def pose_bytes(i):
 
 
 def write_episode(path, poses, first_pose=0, start_ns=START_NS, finish=True, chunk_size=1 << 20):
-    """An episode file: `poses` poses at 20 Hz, the latched estop first, a recorded /clock far off."""
+    """An episode file: `poses` poses at 20 Hz, the latched estop first, a recorded /clock far off.
+    Returns the poses' bytes as written (compared as they are: serializing the same message again may
+    give other bytes, since CDR's alignment padding is not initialised)."""
     episode = EpisodeFile(path, chunk_size)
     estop = Bool(data=True)
     episode.write(ESTOP, serialize_message(estop), start_ns, start_ns, 0)
+    written = []
     for k in range(poses):
         t = start_ns + k * STEP_NS
-        episode.write(POSE, pose_bytes(first_pose + k), t, t, k)
+        written.append(pose_bytes(first_pose + k))
+        episode.write(POSE, written[-1], t, t, k)
         clock = Clock()
         clock.clock.sec = 999                   # never a time the player's own /clock gives
         episode.write(CLOCK, serialize_message(clock), t, t, k)
     if finish:
         episode.finish({'episode': 0})
     else:
-        episode.stream.flush()
         episode.abandon()                       # as a crashed recorder leaves it: no summary, no footer
-    return [pose_bytes(first_pose + k) for k in range(poses)]
+    return written
 
 
-def test_qos_is_read_back_from_the_logger_metadata_and_adapted_like_rosbag2():
+def test_qos_is_read_back_from_the_logger_metadata_and_chosen_like_rosbag2():
     profiles = qos_profiles_from_yaml(offered_qos_profiles_yaml([LATCHED, BEST_EFFORT]))
     assert [(p.reliability, p.durability, p.depth) for p in profiles] == [
         (ReliabilityPolicy.RELIABLE, DurabilityPolicy.TRANSIENT_LOCAL, 1),
         (ReliabilityPolicy.BEST_EFFORT, DurabilityPolicy.VOLATILE, 5)]
+    # Recording: a subscription every publisher matches.
     mixed = adapted_qos(profiles)
     assert (mixed.reliability, mixed.durability, mixed.history) == (
         ReliabilityPolicy.BEST_EFFORT, DurabilityPolicy.VOLATILE, HistoryPolicy.KEEP_LAST)
-    latched = adapted_qos(qos_profiles_from_yaml(offered_qos_profiles_yaml([LATCHED, LATCHED])), depth=1)
+    assert adapted_qos([]).durability == DurabilityPolicy.VOLATILE
+    # Replaying: the recorded offer when the publishers agreed (a latched topic stays latched, as deep
+    # as it was), ROS's default when they did not.
+    latched = replay_qos(qos_profiles_from_yaml(offered_qos_profiles_yaml([LATCHED, LATCHED])))
     assert (latched.reliability, latched.durability, latched.depth) == (
         ReliabilityPolicy.RELIABLE, DurabilityPolicy.TRANSIENT_LOCAL, 1)
-    assert adapted_qos([]).durability == DurabilityPolicy.VOLATILE
+    sensor = replay_qos(qos_profiles_from_yaml(offered_qos_profiles_yaml([BEST_EFFORT])))
+    assert (sensor.reliability, sensor.durability, sensor.depth) == (
+        ReliabilityPolicy.BEST_EFFORT, DurabilityPolicy.VOLATILE, 10)
+    default = replay_qos(profiles)
+    assert (default.reliability, default.durability) == (ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE)
     # rosbag2 before Jazzy (Humble, Iron) wrote the policies as numbers.
     humble = qos_profiles_from_yaml('- history: 1\n  depth: 7\n  reliability: 2\n  durability: 1\n')
     assert (humble[0].reliability, humble[0].durability, humble[0].depth) == (
@@ -97,6 +115,13 @@ def test_an_unfinished_file_is_read_up_to_its_cut(tmp_path):
     cut.write_bytes(data[:len(data) - 100])
     shorter = [d for _, _, d in mcap_play.open_recording(cut).messages({'/rec/pose'})]
     assert 0 < len(shorter) < len(played) and shorter == written[:len(shorter)]
+
+    # A file its recorder has only just created (nothing written yet, or part of the magic) is empty.
+    for size in (0, 5):
+        young = tmp_path / f'young_{size}.mcap'
+        young.write_bytes(data[:size])
+        recording = mcap_play.open_recording(young)
+        assert not recording.finished and recording.message_count == 0
 
 
 def test_bad_input_is_refused_with_a_message_naming_it(tmp_path, capsys):
@@ -149,10 +174,10 @@ def test_player_sends_the_recorded_bytes_at_the_recorded_pace_with_its_clock_and
     path = tmp_path / 'episode_0000.mcap'
     written = write_episode(path, 40)            # 2 s of poses
     listener = Listener(rclpy_context)
-    listener.listen('/rec/pose', PoseStamped, RELIABLE)
-    listener.listen('/clock', Clock, BEST_EFFORT, raw=False)
+    listener.listen('/rec/pose', PoseStamped, DEEP)
+    listener.listen('/clock', Clock, DEEP_BEST_EFFORT, raw=False)
     proc = node_processes.start('graph_common', 'mcap_play', name='mcap_play',
-                                args=[str(path), '--rate', '2', '--clock', '100', '--delay', '1.5'])
+                                args=[str(path), '--rate', '2', '--clock', '100', '--delay', '5'])
     listener.spin_while(proc, 20, until=lambda: len(listener.received['/rec/pose']) >= 5)
     # Subscribed after the latched estop went out: only a transient-local publisher still has it.
     listener.listen('/rec/estop', Bool, LATCHED)
@@ -162,7 +187,8 @@ def test_player_sends_the_recorded_bytes_at_the_recorded_pace_with_its_clock_and
     poses = listener.received['/rec/pose']
     assert [data for _, data in poses] == written
     span = poses[-1][0] - poses[0][0]
-    assert 0.75 < span < 1.6, f'39 steps of 50 ms at rate 2 should take 0.975 s, took {span:.3f} s'
+    # 39 steps of 50 ms at rate 2: 0.975 s (1.95 s if the rate were ignored, ~0 without pacing).
+    assert 0.5 < span < 1.8, f'took {span:.3f} s'
     assert len(listener.received['/rec/estop']) == 1
 
     clocks = [m.clock.sec * 10**9 + m.clock.nanosec for _, m in listener.received['/clock']]
@@ -176,27 +202,33 @@ def test_a_run_folder_plays_back_to_back_with_remapping_and_an_unfinished_episod
         node_processes, rclpy_context, tmp_path):
     run = tmp_path / 'run'
     run.mkdir()
-    first = write_episode(run / 'episode_0000.mcap', 10)
-    # The second episode's recorder crashed; its times also restart (a resumed run's new clock).
-    second = write_episode(run / 'episode_0001.mcap', 20, first_pose=10, start_ns=START_NS // 2,
+    first = write_episode(run / 'episode_0010.mcap', 10)
+    # Episode 11's recorder crashed, and it began a minute after episode 10 ended; episode 12's recorder
+    # has only just created its file.
+    second = write_episode(run / 'episode_0011.mcap', 20, first_pose=10, start_ns=START_NS + 60 * 10**9,
                            finish=False, chunk_size=256)
+    (run / 'episode_0012.mcap').write_bytes(b'')
+    earlier = write_episode(run / 'episode_0009.mcap', 4, first_pose=100, start_ns=START_NS - 10**9)
     listener = Listener(rclpy_context)
-    listener.listen('/replay/pose', PoseStamped, RELIABLE)
+    listener.listen('/replay/pose', PoseStamped, DEEP)
     proc = node_processes.start('graph_common', 'mcap_play', name='mcap_play',
                                 args=[str(run), '--rate', '4', '--topics', '/rec/pose',
-                                      '--remap', '/rec/pose:=/replay/pose', '--delay', '1.5', '--quiet'])
+                                      '--remap', '/rec/pose:=/replay/pose', '--delay', '5', '--quiet'])
     listener.spin_while(proc, 30)
     log = proc.log_path.read_text()
     assert proc.wait(10) == 0, log
-    assert 'episode_0001.mcap was never finished' in log
+    assert 'episode_0011.mcap was never finished' in log and 'episode_0012.mcap was never finished' in log
     received = [data for _, data in listener.received['/replay/pose']]
-    assert received[:10] == first
-    tail = received[10:]
+    assert received[:4] == earlier               # episode 9 before episode 10 (numbers, not text, ordered)
+    assert received[4:14] == first
+    tail = received[14:]
     assert 10 <= len(tail) < 20 and tail == second[:len(tail)]
     arrivals = [t for t, _ in listener.received['/replay/pose']]
-    # Back to back: the new episode's first pose follows the last one by no more than a step, although
-    # its recorded times lie 50 s before them.
-    assert arrivals[10] - arrivals[9] < 0.2
+    # Back to back: episode 11's first pose follows episode 10's last at once, not a minute later, and
+    # episode 11 plays at its own pace (50 ms steps at rate 4).
+    assert arrivals[14] - arrivals[13] < 0.3
+    tail_span = arrivals[-1] - arrivals[14]
+    assert 0.5 * (len(tail) - 1) * 0.0125 < tail_span < (len(tail) - 1) * 0.0125 + 0.5, tail_span
 
 
 def recording_summary_chunks(path):
@@ -217,3 +249,45 @@ def test_a_damaged_chunk_stops_the_playback_with_an_error_naming_the_file(tmp_pa
     path.write_bytes(bytes(data))
     with pytest.raises(mcap_play.RecordingError, match=f'{path} is damaged'):
         list(recording.messages({'/rec/pose'}))
+
+
+class PublishingNode:
+    """Stands in for the rclpy node in the timing test: each publish noted with its wall time."""
+
+    def __init__(self):
+        self.sent = []
+
+    def create_publisher(self, msg_class, topic, qos):
+        sent = self.sent
+
+        class Publisher:
+            def publish(self, message):
+                sent.append((time.monotonic(), topic, message))
+
+        return Publisher()
+
+
+def test_start_offset_skips_across_files_and_the_first_message_played_goes_out_at_once(tmp_path):
+    written = []
+    for index in range(2):       # two episodes of 10 poses, 0.45 s each, the second right after the first
+        written += write_episode(tmp_path / f'episode_000{index}.mcap', 10, first_pose=10 * index,
+                                 start_ns=START_NS + index * 10 * STEP_NS)
+    args = mcap_play.parse_args([str(tmp_path), '--start-offset', '0.6', '--clock', '200',
+                                 '--exclude-topics', '/rec/estop'])
+    recordings = [mcap_play.open_recording(p) for p in mcap_play.playlist(args.paths)]
+    node = PublishingNode()
+    player = mcap_play.Player(node, recordings, mcap_play.topics_to_play(recordings, exclude={'/rec/estop'},
+                                                                         own_clock=True), args)
+    assert player.total_messages() == 20          # the poses of both files; the recorded /clock is not played
+    for _ in range(2):                             # as --loop does
+        node.sent.clear()
+        started = time.monotonic()
+        player.play_once(progress=type('Progress', (), {'update': lambda self, n: None})())
+        poses = [(t, data) for t, topic, data in node.sent if topic == '/rec/pose']
+        # 0.6 s into the playlist is 0.15 s into the second file: its poses 13..19, the first at once.
+        assert [data for _, data in poses] == written[13:20]
+        assert poses[0][0] - started < 0.1
+        assert 0.25 < poses[-1][0] - poses[0][0] < 0.6        # 6 steps of 50 ms
+        clocks = [m.clock.sec * 10**9 + m.clock.nanosec for _, topic, m in node.sent if topic == '/clock']
+        assert clocks == sorted(clocks) and len(clocks) >= 20
+        assert START_NS + 13 * STEP_NS - 10**7 <= clocks[0] and clocks[-1] <= START_NS + 19 * STEP_NS + 10**7

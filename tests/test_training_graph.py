@@ -86,11 +86,15 @@ def poses_from_replayed_camera(context, node_processes, path: Path) -> dict:
         (m.header.stamp.sec, m.header.stamp.nanosec), m.pose.position), 50)
     node_processes.start('realant_bringup', 'aruco_pose', '-p', 'use_sim_time:=true', '-r', 'pose:=/replay/pose',
                          '-r', 'twist:=/replay/twist', namespace='/realant')
-    player = node_processes.start('graph_common', 'mcap_play', name='mcap_play', args=[
-        str(path), '--clock', '--topics', '/realant/camera/image_raw', '/realant/camera/camera_info',
-        '--delay', '3', '--quiet'])
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
+    deadline = time.monotonic() + 60             # aruco_pose up (its imports take a few seconds)
+    while time.monotonic() < deadline and not (node.count_subscribers('/realant/camera/image_raw')
+                                               and node.count_subscribers('/realant/camera/camera_info')):
+        executor.spin_once(timeout_sec=0.1)
+    player = node_processes.start('graph_common', 'mcap_play', name='mcap_play', args=[
+        str(path), '--clock', '--topics', '/realant/camera/image_raw', '/realant/camera/camera_info',
+        '--delay', '5', '--quiet'])
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and player.poll() is None:
         executor.spin_once(timeout_sec=0.05)
@@ -127,12 +131,17 @@ def test_training_graph_logs_every_episode_and_resumes(ros_domain, rclpy_context
     assert [r['episode'] for r in records] == [0, 1]
 
     # A recorded episode replays: aruco_pose, run again on the camera stream mcap_play puts back, finds
-    # the poses the graph found (same image stamps; the smoother starts afresh, hence the tolerance).
+    # the poses the graph found, at the same image stamps and, up to the smoother (which starts afresh),
+    # at the same place. At the file's edges a frame or two differ: the pose of the episode's last
+    # frame was published after the episode ended (it is in the next file), and a first frame may come
+    # before its camera_info.
     recorded = recorded_poses(finished[1])
     replayed = poses_from_replayed_camera(rclpy_context, node_processes, finished[1])
-    assert len(recorded) >= 10 and set(replayed) == set(recorded), (len(recorded), len(replayed))
+    both = set(recorded) & set(replayed)
+    assert len(recorded) >= 10 and len(both) >= len(recorded) - 2 and len(set(replayed) - both) <= 2, (
+        sorted(recorded), sorted(replayed))
     error = [np.linalg.norm([replayed[k].x - recorded[k].x, replayed[k].y - recorded[k].y,
-                             replayed[k].z - recorded[k].z]) for k in recorded]
+                             replayed[k].z - recorded[k].z]) for k in both]
     assert np.median(error) < 0.002, error
     assert records[0]['warmup'] and not records[1]['warmup'] and records[1]['updates'] > 0
     assert (run / 'learning_curve.png').stat().st_size > 1000

@@ -59,10 +59,16 @@ def split_type_name(type_name: str):
 
 
 def message_class(type_name: str):
-    """'sensor_msgs/msg/Image' -> the generated Python class; ValueError for a malformed name,
+    """'sensor_msgs/msg/Image' (or 'pkg/Type', or a service's or action's message such as
+    'pkg/srv/Name_Event') -> the generated Python class; ValueError for a malformed name,
     ImportError or AttributeError when the type is not installed."""
-    package, name = split_type_name(type_name)
-    return getattr(importlib.import_module(f'{package}.msg'), name)
+    parts = type_name.split('/')
+    if len(parts) == 2:
+        parts.insert(1, 'msg')
+    if len(parts) != 3 or not all(part.isidentifier() for part in parts):
+        raise ValueError(f"message type name '{type_name}' is not of the form pkg/msg/Type")
+    package, interface, name = parts
+    return getattr(importlib.import_module(f'{package}.{interface}'), name)
 
 
 def find_msg_file(package: str, type_name: str):

@@ -1,9 +1,11 @@
-"""QoS for a recorder or player that must match every publisher of a topic, the way rosbag2 decides it.
+"""QoS for recording and replaying a topic, decided the way rosbag2 decides it.
 
-The episode logger subscribes with it (from the publishers it discovers) and mcap_play publishes with it
-(from the `offered_qos_profiles` a recording kept): reliable only if every publisher was reliable, so
-best-effort sensor streams still match, and transient local only if every publisher was, so latched
-topics keep their last value for late subscribers.
+- The episode logger subscribes with `adapted_qos` of the publishers it discovers: reliable only if
+  every publisher is reliable (so best-effort sensor streams still match), transient local only if
+  every publisher is (so latched topics are received).
+- mcap_play publishes with `replay_qos` of the `offered_qos_profiles` a recording kept: what the
+  recorded publishers offered when they agree, so latched topics stay latched for late subscribers;
+  ROS's default when they differ.
 """
 import yaml
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -25,6 +27,25 @@ def adapted_qos(profiles, depth: int = DEFAULT_DEPTH) -> QoSProfile:
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
                       reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE)
+
+
+def profiles_agree(profiles) -> bool:
+    return len({(p.reliability, p.durability) for p in profiles}) <= 1
+
+
+def replay_qos(profiles) -> QoSProfile:
+    """The QoS to replay a recorded topic with (rosbag2's player: the recorded offer when all recorded
+    publishers agreed, else the default: reliable, volatile). Transient local keeps the recorded depth,
+    so a late subscriber gets as many past messages as the original publishers kept; otherwise at
+    least 10."""
+    if not profiles or not profiles_agree(profiles):
+        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DEFAULT_DEPTH,
+                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+    offer = profiles[0]
+    transient = offer.durability == DurabilityPolicy.TRANSIENT_LOCAL
+    depth = max(p.depth for p in profiles)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth if transient else max(depth, DEFAULT_DEPTH),
+                      reliability=offer.reliability, durability=offer.durability)
 
 
 def qos_profiles_from_yaml(text: str) -> list:
