@@ -25,6 +25,7 @@ setup(
             'bringup = graph_common.bringup:main',
             'episode_logger = graph_common.episode_logger_node:main',
             'mcap_play = graph_common.mcap_play:main',
+            'estop = graph_common.estop:main',
         ],
     },
 )
