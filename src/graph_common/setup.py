@@ -26,6 +26,7 @@ setup(
             'episode_logger = graph_common.episode_logger_node:main',
             'mcap_play = graph_common.mcap_play:main',
             'estop = graph_common.estop:main',
+            'diagnostics_monitor = graph_common.diagnostics_monitor:main',
         ],
     },
 )
