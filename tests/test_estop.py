@@ -1,26 +1,60 @@
-"""estop, the operator's stop for the embedded default: from the keyboard or once, to the real servo driver.
+"""estop, the operator's stop for the embedded default, against the real servo driver.
 
 The driver runs as a process against the RealAnt firmware's pseudo-terminal fake, so what is checked is
-what reaches the board: `detach_servos` when the stop goes on, `attach_servos` when it is released.
+what reaches the board: `detach_servos` when the stop goes on, `attach_servos` when it is released; and
+what the tool reports is what the driver says on /diagnostics.
 """
+import os
+import signal
 import subprocess
+import threading
 import time
 
 import pytest
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Bool
 
 from fakes.realant_firmware_fake import RealAntFirmwareFake
 from servo_probe import Probe, start_driver
 
+DETACH, ATTACH = b'detach_servos\n', b'attach_servos\n'
+WAIT = ['--wait', '30']            # discovery on a loaded CI machine can take seconds
 
-def run_estop(*args, timeout=30):
+
+def run_estop(*args, timeout=120):
     return subprocess.run(['ros2run', 'graph_common', 'estop', *args], capture_output=True, text=True,
                           timeout=timeout)
 
 
-def test_estop_once_fails_when_nothing_listens(ros_domain):
-    result = run_estop('--on', '--wait', '1')
-    assert result.returncode == 1
-    assert 'nothing subscribes to /estop after 1 s' in result.stderr
+class Keyboard:
+    """The tool at the keyboard (here a pipe), its output collected line by line."""
+
+    def __init__(self):
+        self.process = subprocess.Popen(['ros2run', 'graph_common', 'estop'], stdin=subprocess.PIPE,
+                                        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                        start_new_session=True)
+        self.lines = []
+        threading.Thread(target=lambda: self.lines.extend(iter(self.process.stdout.readline, '')),
+                         daemon=True).start()
+
+    def press(self, key):
+        self.process.stdin.write(key)
+        self.process.stdin.flush()
+
+    def wait_output(self, fragment, timeout=30.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if any(fragment in line for line in self.lines):
+                return
+            time.sleep(0.05)
+        raise AssertionError(f'estop never printed {fragment!r}: {"".join(self.lines)}')
+
+    def close(self):
+        if self.process.poll() is None:
+            os.killpg(self.process.pid, signal.SIGKILL)
+        self.process.wait()
 
 
 @pytest.fixture
@@ -30,42 +64,138 @@ def probe(rclpy_context):
     probe.close()
 
 
+def test_estop_once_fails_when_nothing_listens(ros_domain):
+    result = run_estop('--on', '--wait', '1')
+    assert result.returncode == 1
+    assert 'nothing subscribes to /estop after 1 s' in result.stderr
+
+
+def stop_process(process):
+    os.killpg(process.pid, signal.SIGINT)
+    process.wait(20)
+
+
 def test_estop_reaches_the_servo_driver_once_and_from_the_keyboard(tmp_path, node_processes, probe):
     with RealAntFirmwareFake(tmp_path / 'ttyACM_realant') as fake:
-        start_driver(node_processes, 'firmware', fake.port)
+        driver = start_driver(node_processes, 'firmware', fake.port)
         probe.wait_for_driver()
-        assert fake.wait_for(lambda: b'attach_servos\n' in fake.received_lines, 3.0)
+        assert fake.wait_for(lambda: ATTACH in fake.received_lines, 3.0)
+        count = fake.received_lines.count
 
-        def count(line):
-            return fake.received_lines.count(line)
+        # Once: each call returns when the driver has confirmed on /diagnostics.
+        result = run_estop('--on', *WAIT)
+        assert result.returncode == 0, result.stdout + result.stderr
+        assert '/estop: ON (stopped) (sent by this tool)' in result.stdout
+        assert 'servo_driver: servo bus (firmware on' in result.stdout and 'not see this stop' in result.stdout
+        assert count(DETACH) == 1
+        result = run_estop('--off', *WAIT)
+        assert result.returncode == 0, result.stdout + result.stderr
+        assert fake.wait_for(lambda: count(ATTACH) == 2, 3.0)
+        assert run_estop('--on', *WAIT).returncode == 0
+        assert count(DETACH) == 2
 
-        # Once: on, then off. Each call returns only when the driver has acknowledged the message.
-        result = run_estop('--on')
-        assert result.returncode == 0, result.stderr
-        assert '/estop: ON (stopped); 1 node(s) listening' in result.stdout
-        assert fake.wait_for(lambda: count(b'detach_servos\n') == 1, 3.0)
-        result = run_estop('--off')
-        assert result.returncode == 0, result.stderr
-        assert fake.wait_for(lambda: count(b'attach_servos\n') == 2, 3.0)
-
-        # At the keyboard (here a pipe): nothing is sent until a key asks; space stops, r releases.
-        tool = subprocess.Popen(['ros2run', 'graph_common', 'estop'], stdin=subprocess.PIPE,
-                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        keyboard = Keyboard()
         try:
-            time.sleep(2.0)
-            assert count(b'detach_servos\n') == 1
-            tool.stdin.write(' ')
-            tool.stdin.flush()
-            assert fake.wait_for(lambda: count(b'detach_servos\n') == 2, 10.0)
-            tool.stdin.write('r')
-            tool.stdin.flush()
-            assert fake.wait_for(lambda: count(b'attach_servos\n') == 3, 10.0)
-            tool.stdin.write('q')
-            tool.stdin.flush()
-            output, _ = tool.communicate(timeout=10)
+            # Started, it shows what the driver says (still stopped; the tool that stopped it has gone,
+            # and its latched value with it) and publishes nothing until a key asks.
+            keyboard.wait_output('/estop: no value on the topic yet')
+            keyboard.wait_output('ttyACM_realant): ON (stopped)')
+            assert count(ATTACH) == 2
+            keyboard.press('r')
+            assert fake.wait_for(lambda: count(ATTACH) == 3, 20.0)
+            keyboard.wait_output('/estop: released (sent by this tool)')
+            keyboard.press(' ')
+            assert fake.wait_for(lambda: count(DETACH) == 3, 20.0)
+
+            # While the tool holds the stop, a driver that (re)starts comes up stopped.
+            stop_process(driver)
+            lines_before = len(fake.received_lines)
+            start_driver(node_processes, 'firmware', fake.port)
+            probe.wait_status('servo bus', lambda level, message, values: values['estop'] == 'true'
+                              and values['connected'] == 'true', timeout=30.0)
+            probe.spin_for(1.0)
+            assert ATTACH not in fake.received_lines[lines_before:]
+
+            keyboard.press('q')
+            keyboard.process.wait(20)
         finally:
-            if tool.poll() is None:
-                tool.kill()
-        assert tool.returncode == 0, output
-        assert '/estop: not set by this tool' in output and '/estop: ON (stopped)' in output
-        assert '/estop: released' in output
+            keyboard.close()
+        assert keyboard.process.returncode == 0, ''.join(keyboard.lines)
+        assert any('the stop stays on' in line for line in keyboard.lines)
+
+
+def test_a_driver_follows_the_newest_of_several_publishers_and_can_start_stopped(
+        rclpy_context, tmp_path, node_processes, probe):
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    operator_b = rclpy.create_node('operator_b', context=rclpy_context)
+    release = operator_b.create_publisher(Bool, 'estop', latched)
+    # Operator A stopped, then operator B released. A driver that starts after both receives both
+    # latched values, in no particular order, and must follow the newer: released.
+    probe.estop.publish(Bool(data=True))
+    time.sleep(0.05)
+    release.publish(Bool(data=False))
+    with RealAntFirmwareFake(tmp_path / 'ttyACM_realant') as fake:
+        driver = start_driver(node_processes, 'firmware', fake.port, '-p', 'estop_at_start:=true')
+        probe.wait_for_driver()
+        assert fake.wait_for(lambda: ATTACH in fake.received_lines, 10.0), fake.received_lines
+        probe.wait_status('servo bus', lambda level, message, values: values['estop'] == 'false')
+        probe.estop.publish(Bool(data=True))                       # A again, newest now
+        assert fake.wait_for(lambda: DETACH in fake.received_lines, 10.0)
+        stop_process(driver)
+
+    # With estop_at_start and no publisher left at all, torque stays off until someone releases it.
+    probe.node.destroy_publisher(probe.estop)
+    operator_b.destroy_publisher(release)
+    with RealAntFirmwareFake(tmp_path / 'ttyACM_second') as fake:
+        start_driver(node_processes, 'firmware', fake.port, '-p', 'estop_at_start:=true')
+        probe.wait_status(fake.port, lambda level, message, values: values['estop'] == 'true'
+                          and values['connected'] == 'true', timeout=30.0)
+        probe.spin_for(1.0)
+        assert ATTACH not in fake.received_lines
+        result = run_estop('--off', *WAIT)
+        assert result.returncode == 0, result.stdout + result.stderr
+        assert fake.wait_for(lambda: ATTACH in fake.received_lines, 10.0)
+
+
+def test_at_a_terminal_keys_need_no_enter_and_ctrl_c_leaves_the_terminal_as_it_was(rclpy_context, tmp_path):
+    import pty
+    import termios
+    received = []
+    node = rclpy.create_node('estop_listener', context=rclpy_context)
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    node.create_subscription(Bool, '/estop', lambda m: received.append(m.data), latched)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    master, slave = pty.openpty()
+    before = termios.tcgetattr(slave)
+    tool = subprocess.Popen(['ros2run', 'graph_common', 'estop'], stdin=slave, stdout=slave, stderr=slave,
+                            start_new_session=True)
+    try:
+        output = b''
+        deadline = time.monotonic() + 30
+        while b'[space] stop' not in output and time.monotonic() < deadline:
+            if select_ready(master):
+                output += os.read(master, 4096)
+        assert b'[space] stop' in output, output
+        time.sleep(0.5)
+        assert termios.tcgetattr(slave)[3] & termios.ICANON == 0       # cbreak: one key at a time
+        os.write(master, b' ')                                          # no Enter
+        deadline = time.monotonic() + 30
+        while not received and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        assert received == [True]
+        os.killpg(tool.pid, signal.SIGINT)                               # what Ctrl-C sends
+        assert tool.wait(20) == 130
+        assert termios.tcgetattr(slave) == before
+    finally:
+        if tool.poll() is None:
+            os.killpg(tool.pid, signal.SIGKILL)
+        os.close(master)
+        os.close(slave)
+        executor.shutdown()
+        node.destroy_node()
+
+
+def select_ready(fd, timeout=0.1):
+    import select
+    return bool(select.select([fd], [], [], timeout)[0])

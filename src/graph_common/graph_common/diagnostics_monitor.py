@@ -30,6 +30,8 @@ def parse_args(argv):
     args = parser.parse_args(argv)
     if args.once is not None and not args.once > 0:
         parser.error(f'--once must be positive, got {args.once}')
+    if not args.stale > 0:
+        parser.error(f'--stale must be positive, got {args.stale}')
     return args
 
 
@@ -45,9 +47,11 @@ class StatusBoard:
     def __init__(self, name_filter=''):
         self.name_filter = name_filter
         self.latest = {}            # name -> (arrival time, DiagnosticStatus)
+        self.arrays = 0             # messages received, matching the filter or not
 
     def on_array(self, array, now=None):
         now = time.monotonic() if now is None else now
+        self.arrays += 1
         for status in array.status:
             if self.name_filter in status.name:
                 self.latest[status.name] = (now, status)
@@ -58,14 +62,19 @@ class StatusBoard:
         for name in sorted(self.latest):
             arrived, status = self.latest[name]
             age = now - arrived
-            level = 'STALE' if age > stale_s else LEVEL_NAMES.get(level_of(status), '?')
+            level = LEVEL_NAMES.get(level_of(status), '?')
+            if age > stale_s:
+                level = f'STALE (was {level})'
             rows.append((level, name, status.message, f'{age:.1f}', status.values))
         if not rows:
             return 'no /diagnostics yet'
         width = max(len(row[1]) for row in rows)
+        level_width = max(5, max(len(row[0]) for row in rows))
         lines = []
         for level, name, message, age, values in rows:
-            shown = f'\x1b[{LEVEL_COLOURS.get(level, "0")}m{level:<5}\x1b[0m' if colour else f'{level:<5}'
+            shown = f'{level:<{level_width}}'
+            if colour:
+                shown = f'\x1b[{LEVEL_COLOURS.get(level.split()[0], "0")}m{shown}\x1b[0m'
             lines.append(f'{shown}  {name:<{width}}  {message}  ({age} s ago)')
             if verbose:
                 lines += [f'       {kv.key}: {kv.value}' for kv in values]
@@ -75,7 +84,7 @@ class StatusBoard:
 def main(argv=None):
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.qos import QoSProfile
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
     from rclpy.signals import SignalHandlerOptions
     from rclpy.utilities import remove_ros_args
 
@@ -84,14 +93,18 @@ def main(argv=None):
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)   # Ctrl-C: KeyboardInterrupt
     node = rclpy.create_node('diagnostics_monitor')
     board = StatusBoard(args.filter)
-    node.create_subscription(DiagnosticArray, '/diagnostics', board.on_array, QoSProfile(depth=100))
+    # Best effort matches every publisher, reliable or not.
+    node.create_subscription(DiagnosticArray, '/diagnostics', board.on_array,
+                             QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT))
     try:
         if args.once is not None:
             deadline = time.monotonic() + args.once
             while time.monotonic() < deadline:
                 rclpy.spin_once(node, timeout_sec=0.1)
             if not board.latest:
-                print(f'error: no /diagnostics in {args.once:g} s (is the graph running, on this ROS_DOMAIN_ID?)',
+                print(f'error: no /diagnostics in {args.once:g} s (is the graph running, on this ROS_DOMAIN_ID?)'
+                      if not board.arrays else
+                      f"error: {board.arrays} /diagnostics messages in {args.once:g} s, none named '*{args.filter}*'",
                       file=sys.stderr)
                 return 1
             print(board.table(args.stale, verbose=True))
@@ -106,6 +119,10 @@ def main(argv=None):
                 print(('\x1b[2J\x1b[H' if colour else '') + screen + ('' if colour else '\n'), flush=True)
                 next_draw = time.monotonic() + 1.0
     except KeyboardInterrupt:
+        return 0
+    except BrokenPipeError:             # `diagnostics_monitor | head`: stop quietly
+        import os
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     finally:
         node.destroy_node()

@@ -12,7 +12,11 @@ monitor and logger cannot tell the robot from its stand-in:
   hardware error bits, failed reads);
 - subscribes `estop` (std_msgs/Bool, transient local): while true the servos'
   torque is off and commands are ignored; when released, torque comes back
-  holding the position the robot is in;
+  holding the position the robot is in. With several publishers (two
+  operators' tools, a supervisor), the newest value by its source time
+  counts: a driver that starts late receives every publisher's latched value
+  in no particular order. `estop_at_start` makes a (re)started driver keep
+  torque off until someone publishes false;
 - subscribes `servo_mode` (std_msgs/String, reliable), for the reward
   monitor's reset sequence between episodes:
     'attach'  torque on, holding the present position;
@@ -41,7 +45,9 @@ Safety, in the order a command meets it:
    the goal they have (a far target is no longer pursued);
 5. when torque comes on (start, 'attach', estop released, reconnect) the
    goal is first set to the present position, so the servos do not jump to a
-   stale goal.
+   stale goal; at start, not before `estop_grace_s` (2 s) has passed or an
+   estop value has arrived, so that a stop held elsewhere is obeyed from the
+   first moment.
 Nothing moves before the first feedback: the step limit needs to know where
 the joints are.
 
@@ -176,6 +182,12 @@ class ServoDriver(Node):
             'no feedback for this long = device silent (ERROR in /diagnostics)'))
         self.declare_parameter('attach_on_start', True, described(
             'switch torque on once connected (else wait for servo_mode attach)'))
+        self.declare_parameter('estop_grace_s', 2.0, described(
+            "at start, torque stays off this long unless an estop value arrives first: a stop held by a "
+            "running estop tool reaches a (re)started driver only once DDS discovery has matched them"))
+        self.declare_parameter('estop_at_start', False, described(
+            'start as if estop were on: torque stays off until an estop false arrives (a driver restarted '
+            'after a stop then stays stopped even when no tool holds the stop any more)'))
         self.declare_parameter('detach_on_exit', True, described(
             'switch torque off when the driver stops, so idle servos do not overheat'))
         self.declare_parameter('standup_pose_deg', [0.0, 90.0, 0.0, 90.0, 0.0, 90.0, 0.0, 90.0], described(
@@ -218,7 +230,9 @@ class ServoDriver(Node):
         # --- state shared by the executor (callbacks) and the I/O thread, under self.lock ---
         self.lock = threading.Lock()
         self.torque_wanted = bool(get('attach_on_start'))
-        self.estop = False
+        self.estop = bool(get('estop_at_start'))
+        self.estop_source_ns = -1       # source time of the estop value in force (-1: none received)
+        self.estop_grace_until = time.monotonic() + max(0.0, get('estop_grace_s'))
         self.target = None              # rad, clamped; None until torque is on
         self.new_command = False        # a command arrived that the I/O thread has not written yet
         self.last_command_time = None   # monotonic s of the last command, None: none since torque came on
@@ -290,18 +304,30 @@ class ServoDriver(Node):
             self.holding = False
         self.wake.set()
 
+    def _estop_pending(self) -> bool:
+        """At start, before any estop value and within estop_grace_s. Caller holds self.lock."""
+        return self.estop_source_ns < 0 and time.monotonic() < self.estop_grace_until
+
     def _why_not_moving(self) -> str:
         """Why commands cannot be followed now ('' if they can). Caller holds self.lock."""
         if self.estop:
             return 'estop is on'
+        if self._estop_pending():
+            return 'waiting for a latched estop value first (estop_grace_s)'
         if not self.torque_wanted:
             return "servos are detached (servo_mode 'attach' switches torque on)"
         if self.target is None:
             return 'no servo feedback yet (not connected, or torque not on yet)'
         return ''
 
-    def on_estop(self, msg: Bool):
+    def on_estop(self, msg: Bool, info):
+        source_ns = info['source_timestamp']
         with self.lock:
+            if source_ns < self.estop_source_ns:
+                self.get_logger().info(f'estop {str(msg.data).lower()} from another publisher ignored: older '
+                                       f'than the value in force')
+                return
+            self.estop_source_ns = source_ns
             changed = self.estop != msg.data
             self.estop = bool(msg.data)
         if changed:
@@ -481,6 +507,8 @@ class ServoDriver(Node):
 
     def apply_torque(self):
         with self.lock:
+            if self._estop_pending() and not self.estop:
+                return   # a stop someone holds may still be on its way: leave the servos as they are
             want = self.torque_wanted and not self.estop
             latest = self.latest
         if want == self.torque_applied:
