@@ -27,6 +27,7 @@ setup(
             'mcap_play = graph_common.mcap_play:main',
             'estop = graph_common.estop:main',
             'diagnostics_monitor = graph_common.diagnostics_monitor:main',
+            'topic = graph_common.topic:main',
         ],
     },
 )
