@@ -116,6 +116,15 @@ def node_processes(ros_domain, tmp_path):
         nodes.stop_all()
 
 
+@pytest.fixture
+def servo_probe(rclpy_context):
+    """The other end of servo_driver's topics (tests/servo_probe.py), closed after the test."""
+    from servo_probe import Probe
+    probe = Probe(rclpy_context)
+    yield probe
+    probe.close()
+
+
 def spin_until(executor, predicate, timeout):
     """Spin `executor` until predicate() is true or `timeout` seconds pass; returns predicate()."""
     deadline = time.monotonic() + timeout

@@ -17,7 +17,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool
 
 from fakes.realant_firmware_fake import RealAntFirmwareFake
-from servo_probe import Probe, start_driver
+from servo_probe import start_driver
 
 DETACH, ATTACH = b'detach_servos\n', b'attach_servos\n'
 WAIT = ['--wait', '30']            # discovery on a loaded CI machine can take seconds
@@ -58,10 +58,8 @@ class Keyboard:
 
 
 @pytest.fixture
-def probe(rclpy_context):
-    probe = Probe(rclpy_context)
-    yield probe
-    probe.close()
+def probe(servo_probe):
+    return servo_probe
 
 
 def test_estop_once_fails_when_nothing_listens(ros_domain):

@@ -19,7 +19,7 @@ from conftest import ROOT
 from fakes.dynamixel_ax12_fake import (ADDR_GOAL, ADDR_TORQUE_ENABLE, ERR_OVERHEAT, SYNC_WRITE,
                                        DynamixelAX12Fake, checksum)
 from fakes.realant_firmware_fake import RealAntFirmwareFake
-from servo_probe import Probe, log_of, start_driver
+from servo_probe import log_of, start_driver
 
 JOINTS = ('hip_1', 'ankle_1', 'hip_2', 'ankle_2', 'hip_3', 'ankle_3', 'hip_4', 'ankle_4')
 CALIBRATION = yaml.safe_load((ROOT / 'src/realant_bringup/config/servo_calibration.yaml').read_text())['servos']
@@ -49,10 +49,8 @@ def sync_write_packet(address, size, values):
 
 
 @pytest.fixture
-def probe(rclpy_context):
-    probe = Probe(rclpy_context)
-    yield probe
-    probe.close()
+def probe(servo_probe):
+    return servo_probe
 
 
 def level_is(*levels):

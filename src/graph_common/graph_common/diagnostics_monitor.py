@@ -14,6 +14,8 @@ import argparse
 import sys
 import time
 
+from graph_common.cli import own_args, run_tool
+
 LEVEL_NAMES = {0: 'OK', 1: 'WARN', 2: 'ERROR', 3: 'STALE'}
 LEVEL_COLOURS = {'OK': '32', 'WARN': '33', 'ERROR': '31', 'STALE': '90'}   # ANSI: green, yellow, red, grey
 
@@ -82,52 +84,41 @@ class StatusBoard:
 
 
 def main(argv=None):
+    argv = sys.argv if argv is None else ['diagnostics_monitor', *argv]
+    args = parse_args(own_args(argv))
+    return run_tool('diagnostics_monitor', argv, lambda node: monitor(node, args))
+
+
+def monitor(node, args) -> int:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from rclpy.signals import SignalHandlerOptions
-    from rclpy.utilities import remove_ros_args
 
-    argv = sys.argv if argv is None else ['diagnostics_monitor', *argv]
-    args = parse_args(remove_ros_args(argv)[1:])
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)   # Ctrl-C: KeyboardInterrupt
-    node = rclpy.create_node('diagnostics_monitor')
     board = StatusBoard(args.filter)
     # Best effort matches every publisher, reliable or not.
     node.create_subscription(DiagnosticArray, '/diagnostics', board.on_array,
                              QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT))
-    try:
-        if args.once is not None:
-            deadline = time.monotonic() + args.once
-            while time.monotonic() < deadline:
-                rclpy.spin_once(node, timeout_sec=0.1)
-            if not board.latest:
-                print(f'error: no /diagnostics in {args.once:g} s (is the graph running, on this ROS_DOMAIN_ID?)'
-                      if not board.arrays else
-                      f"error: {board.arrays} /diagnostics messages in {args.once:g} s, none named '*{args.filter}*'",
-                      file=sys.stderr)
-                return 1
-            print(board.table(args.stale, verbose=True))
-            return 0
-        colour = sys.stdout.isatty()
-        next_draw = 0.0
-        while True:
+    if args.once is not None:
+        deadline = time.monotonic() + args.once
+        while time.monotonic() < deadline:
             rclpy.spin_once(node, timeout_sec=0.1)
-            if time.monotonic() >= next_draw:
-                screen = board.table(args.stale, args.verbose, colour)
-                # Clear the terminal and draw from the top, as `watch` does; a pipe just gets each table.
-                print(('\x1b[2J\x1b[H' if colour else '') + screen + ('' if colour else '\n'), flush=True)
-                next_draw = time.monotonic() + 1.0
-    except KeyboardInterrupt:
+        if not board.latest:
+            print(f'error: no /diagnostics in {args.once:g} s (is the graph running, on this ROS_DOMAIN_ID?)'
+                  if not board.arrays else
+                  f"error: {board.arrays} /diagnostics messages in {args.once:g} s, none named '*{args.filter}*'",
+                  file=sys.stderr)
+            return 1
+        print(board.table(args.stale, verbose=True))
         return 0
-    except BrokenPipeError:             # `diagnostics_monitor | head`: stop quietly
-        import os
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 0
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-
+    colour = sys.stdout.isatty()
+    next_draw = 0.0
+    while True:
+        rclpy.spin_once(node, timeout_sec=0.1)
+        if time.monotonic() >= next_draw:
+            screen = board.table(args.stale, args.verbose, colour)
+            # Clear the terminal and draw from the top, as `watch` does; a pipe just gets each table.
+            print(('\x1b[2J\x1b[H' if colour else '') + screen + ('' if colour else '\n'), flush=True)
+            next_draw = time.monotonic() + 1.0
 
 if __name__ == '__main__':
     sys.exit(main())

@@ -30,6 +30,8 @@ import select
 import sys
 import time
 
+from graph_common.cli import own_args, run_tool
+
 TOPIC = 'estop'
 KEYS_ON = (' ', 's')
 KEYS_OFF = ('r',)
@@ -195,25 +197,17 @@ def run_interactive(switch: EstopSwitch, stream=None) -> int:
 
 
 def main(argv=None):
-    import rclpy
-    from rclpy.signals import SignalHandlerOptions
-    from rclpy.utilities import remove_ros_args
-
     argv = sys.argv if argv is None else ['estop', *argv]
-    args = parse_args(remove_ros_args(argv)[1:])
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)   # Ctrl-C: KeyboardInterrupt
-    node = rclpy.create_node(f'estop_{os.getpid()}')   # two operators' tools are two nodes
-    try:
+    args = parse_args(own_args(argv))
+
+    def body(node):
         switch = EstopSwitch(node, args.topic)
         if args.on or args.off:
             return run_once(switch, args.on, args.wait)
         return run_interactive(switch)
-    except KeyboardInterrupt:
-        return 130
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
 
+    # Two operators' tools are two nodes.
+    return run_tool(f'estop_{os.getpid()}', argv, body, interrupted_exit_code=130)
 
 if __name__ == '__main__':
     sys.exit(main())

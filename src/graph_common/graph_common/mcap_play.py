@@ -41,6 +41,7 @@ from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 from tqdm import tqdm
 
+from graph_common.cli import run_tool
 from graph_common.msg_definitions import message_class
 from graph_common.qos_matching import profiles_agree, qos_profiles_from_yaml, replay_qos
 
@@ -374,14 +375,7 @@ def _play(args, ros_args) -> int:
     if not topics:
         return fail('nothing to play (no playable topic left after the filters)')
 
-    import rclpy
-    from rclpy.signals import SignalHandlerOptions
-
-    remaps = [item for rule in args.remap for item in ('-r', rule)]
-    rclpy.init(args=['mcap_play', *ros_args, '--ros-args', *remaps],
-               signal_handler_options=SignalHandlerOptions.NO)   # Ctrl-C stays a KeyboardInterrupt
-    node = rclpy.create_node('mcap_play')
-    try:
+    def play(node) -> int:
         player = Player(node, recordings, topics, args, warn=warn)
         if not player.publishers:
             return fail('nothing to play (no recorded type can be imported here)')
@@ -389,20 +383,22 @@ def _play(args, ros_args) -> int:
         print(f'playing {len(recordings)} file(s), {len(player.publishers)} topics, {seconds:.1f} s recorded, '
               f'at {args.rate:g}×' + (f', /clock at {args.clock:g} Hz' if args.clock else ''), file=sys.stderr)
         time.sleep(args.delay)
-        while True:
-            with tqdm(total=player.total_messages(), unit='msg', disable=args.quiet, file=sys.stderr) as progress:
-                player.play_once(progress)
-            if not args.loop:
-                break
+        try:
+            while True:
+                with tqdm(total=player.total_messages(), unit='msg', disable=args.quiet,
+                          file=sys.stderr) as progress:
+                    player.play_once(progress)
+                if not args.loop:
+                    break
+        except RecordingError as error:      # a damaged chunk, met while playing
+            return fail(error)
         player.wait_for_acknowledgements()
         print(f'done: {player.published} messages published', file=sys.stderr)
         return 0
-    except RecordingError as error:
-        return fail(error)
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
 
+    remaps = [item for rule in args.remap for item in ('-r', rule)]
+    return run_tool('mcap_play', ['mcap_play', *ros_args, '--ros-args', *remaps], play,
+                    interrupted_exit_code=130)
 
 if __name__ == '__main__':
     sys.exit(main())

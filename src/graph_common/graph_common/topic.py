@@ -23,6 +23,8 @@ import sys
 import time
 from collections import deque
 
+from graph_common.cli import own_args, run_tool
+
 ARRAY_PREVIEW = 8
 
 
@@ -149,76 +151,75 @@ def _discover(node, topic, wait_s):
 
 
 def main(argv=None):
-    import rclpy
-    from rclpy.signals import SignalHandlerOptions
-    from rclpy.utilities import remove_ros_args
+    argv = sys.argv if argv is None else ['topic', *argv]
+    args = parse_args(own_args(argv))
+    command = {'list': list_topics, 'echo': echo, 'hz': measure_rate}[args.command]
+    return run_tool('topic_tool', argv, lambda node: command(node, args))
 
+
+def list_topics(node, args) -> int:
+    import rclpy
+    # Discovery takes a moment: wait until other nodes appear, then a second more for their topics
+    # (or --wait seconds when none do).
+    deadline, others_since = time.monotonic() + args.wait, None
+    while time.monotonic() < deadline:
+        rclpy.spin_once(node, timeout_sec=0.1)
+        if others_since is None and len(node.get_node_names_and_namespaces()) > 1:
+            others_since = time.monotonic()
+        if others_since is not None and time.monotonic() - others_since > 1.0:
+            break
+    for name, types in sorted(node.get_topic_names_and_types()):
+        print(f'{name} [{", ".join(types)}]' if args.show_types else name)
+    return 0
+
+
+def _subscribable(node, args):
+    """(resolved name, message class, QoS matching the publishers); LookupError etc. say why not."""
     from graph_common.msg_definitions import message_class
     from graph_common.qos_matching import adapted_qos
+    name, type_name, offered = _discover(node, args.topic, args.wait)
+    return name, type_name, message_class(type_name), adapted_qos(offered)
 
-    argv = sys.argv if argv is None else ['topic', *argv]
-    args = parse_args(remove_ros_args(argv)[1:])
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)   # Ctrl-C: KeyboardInterrupt
-    node = rclpy.create_node('topic_tool')
+
+def measure_rate(node, args) -> int:
+    import rclpy
     try:
-        if args.command == 'list':
-            # Discovery takes a moment: wait until other nodes appear, then a second more for their
-            # topics (or --wait seconds when none do).
-            deadline, others_since = time.monotonic() + args.wait, None
-            while time.monotonic() < deadline:
-                rclpy.spin_once(node, timeout_sec=0.1)
-                if others_since is None and len(node.get_node_names_and_namespaces()) > 1:
-                    others_since = time.monotonic()
-                if others_since is not None and time.monotonic() - others_since > 1.0:
-                    break
-            for name, types in sorted(node.get_topic_names_and_types()):
-                print(f'{name} [{", ".join(types)}]' if args.show_types else name)
-            return 0
-        try:
-            name, type_name, offered = _discover(node, args.topic, args.wait)
-            msg_class = message_class(type_name)
-        except (LookupError, ValueError, ImportError, AttributeError) as error:
-            print(f'error: {error}', file=sys.stderr)
-            return 1
-        qos = adapted_qos(offered)
-        if args.command == 'hz':
-            meter = RateMeter(args.window)
-            node.create_subscription(msg_class, name, lambda _: meter.add(time.monotonic()), qos, raw=True)
-            started = time.monotonic()
-            next_report = started + 1.0
-            while not args.duration or time.monotonic() - started < args.duration:
-                rclpy.spin_once(node, timeout_sec=0.05)
-                if time.monotonic() >= next_report:
-                    print(meter.report(), flush=True)
-                    next_report += 1.0
+        name, _, msg_class, qos = _subscribable(node, args)
+    except (LookupError, ValueError, ImportError, AttributeError) as error:
+        print(f'error: {error}', file=sys.stderr)
+        return 1
+    meter = RateMeter(args.window)
+    node.create_subscription(msg_class, name, lambda _: meter.add(time.monotonic()), qos, raw=True)
+    started = time.monotonic()
+    next_report = started + 1.0
+    while not args.duration or time.monotonic() - started < args.duration:
+        rclpy.spin_once(node, timeout_sec=0.05)
+        if time.monotonic() >= next_report:
             print(meter.report(), flush=True)
-            return 0 if meter.total >= 2 else 1
-        try:
-            field_of(msg_class(), args.field)            # a wrong --field fails before anything arrives
-        except ValueError as error:
-            print(f'error: {type_name} has {error}', file=sys.stderr)
-            return 1
-        wanted = 1 if args.once else args.count
-        printed = []
+            next_report += 1.0
+    print(meter.report(), flush=True)
+    return 0 if meter.total >= 2 else 1
 
-        def on_message(message):
-            print(to_yaml(field_of(message, args.field), args.full) + '\n---', flush=True)
-            printed.append(1)
 
-        node.create_subscription(msg_class, name, on_message, qos)
-        while not wanted or len(printed) < wanted:
-            rclpy.spin_once(node, timeout_sec=0.1)
-        return 0
-    except KeyboardInterrupt:
-        return 0
-    except BrokenPipeError:                 # `topic echo ... | head`: stop quietly
-        import os
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 0
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+def echo(node, args) -> int:
+    import rclpy
+    try:
+        name, _, msg_class, qos = _subscribable(node, args)
+        field_of(msg_class(), args.field)                # a wrong --field fails before anything arrives
+    except (LookupError, ValueError, ImportError, AttributeError) as error:
+        print(f'error: {error}', file=sys.stderr)
+        return 1
+    wanted = 1 if args.once else args.count
+    printed = []
 
+    def on_message(message):
+        print(to_yaml(field_of(message, args.field), args.full) + '\n---', flush=True)
+        printed.append(1)
+
+    node.create_subscription(msg_class, name, on_message, qos)
+    while not wanted or len(printed) < wanted:
+        rclpy.spin_once(node, timeout_sec=0.1)
+    return 0
 
 if __name__ == '__main__':
     sys.exit(main())
