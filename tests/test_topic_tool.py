@@ -92,3 +92,35 @@ def test_yaml_of_strings_and_special_floats_reads_back():
         'values': [{'key': 'estop', 'value': 'true'}]}
     state = yaml.safe_load(to_yaml(JointState(name=['hip_1'], position=[float('nan')], velocity=[float('-inf')])))
     assert state['name'] == ['hip_1'] and state['velocity'] == [float('-inf')] and state['position'][0] != 0.0
+
+
+def test_pub_sends_yaml_as_messages_to_a_subscriber(rclpy_context):
+    import rclpy
+    from std_msgs.msg import String
+    node = rclpy.create_node('topic_pub_listener', context=rclpy_context)
+    modes, poses = [], []
+    node.create_subscription(String, '/t/servo_mode', lambda m: modes.append(m.data), 10)
+    node.create_subscription(PoseStamped, '/t/target', poses.append, 10)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    thread = threading.Thread(target=executor.spin, daemon=True)
+    thread.start()
+    try:
+        once = topic('pub', '/t/servo_mode', 'std_msgs/msg/String', 'data: standup', '--once', '--wait', '30')
+        assert once.returncode == 0, once.stderr
+        assert modes == ['standup']
+        times = topic('pub', '/t/target', 'geometry_msgs/msg/PoseStamped',
+                      '{header: {frame_id: arena}, pose: {position: {x: 1}}}', '--times', '30', '--rate', '20')
+        assert times.returncode == 0, times.stderr
+        assert len(poses) >= 10 and all(p.header.frame_id == 'arena' and p.pose.position.x == 1.0 for p in poses)
+    finally:
+        executor.shutdown()
+        thread.join(5)
+        node.destroy_node()
+
+    nobody = topic('pub', '/t/nobody', 'std_msgs/msg/Bool', 'data: true', '--once', '--wait', '1')
+    assert nobody.returncode == 1 and 'nothing subscribes to /t/nobody' in nobody.stderr
+    wrong = topic('pub', '/t/target', 'geometry_msgs/msg/PoseStamped', '{pose: {position: {x: fast}}}')
+    assert wrong.returncode == 1 and "field 'pose.position.x' (double) cannot take 'fast'" in wrong.stderr
+    unknown = topic('pub', '/t/target', 'geometry_msgs/msg/Posture', '{}')
+    assert unknown.returncode == 1 and 'Posture' in unknown.stderr

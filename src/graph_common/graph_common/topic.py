@@ -1,4 +1,4 @@
-"""topic: list, echo and measure topics, for a graph without ros2cli (not in the wheels).
+"""topic: list, echo, measure and publish topics, for a graph without ros2cli (not in the wheels).
 
     topic list [-t]                               # the graph's topics [with their types]
     topic echo /realant/pose                      # each message as YAML, '---' between them
@@ -6,6 +6,8 @@
     topic echo /realant/pose --field pose.position --count 5
     topic hz /realant/camera/image_raw            # the rate messages arrive at, every second
     topic hz /realant/pose --duration 10          # ... for 10 s, then the average, and exit
+    topic pub /realant/servo_mode std_msgs/msg/String "data: standup" --once
+    topic pub /realant/joint_commands std_msgs/msg/Float64MultiArray "data: [0, 1.1, 0, 1.1, 0, 1.1, 0, 1.1]" --rate 20
 
 The part of `ros2 topic list|echo|hz` an operator needs at the robot. The type comes from the graph
 (the publishers'), the subscription's QoS is adapted to what they offer as the episode logger does
@@ -13,7 +15,9 @@ The part of `ros2 topic list|echo|hz` an operator needs at the robot. The type c
 the serialized bytes without decoding them, so it measures a camera stream, not Python. Long arrays
 (an image's pixels) are cut to their first values in `echo`; `--full` prints everything. Topic
 names are resolved against the node's namespace (`--ros-args -r __ns:=/realant` makes `pose` mean
-`/realant/pose`).
+`/realant/pose`). `pub` takes the message as YAML (a mapping of its fields; the rest keep their
+defaults) and publishes it at `--rate` (1 Hz) until Ctrl-C, `--times N`, or `--once`: once a
+subscriber has matched, then exit when it has acknowledged the message (exit code 1 if nobody listens).
 """
 import argparse
 import json
@@ -44,12 +48,22 @@ def parse_args(argv):
     rate.add_argument('topic')
     rate.add_argument('--window', type=int, default=100, metavar='N', help='intervals averaged over')
     rate.add_argument('--duration', type=float, default=0.0, metavar='S', help='measure S seconds, then exit')
-    for sub in (listing, echo, rate):
+    publish = commands.add_parser('pub', help='publish a message given as YAML')
+    publish.add_argument('topic')
+    publish.add_argument('type', help="the message type, 'pkg/msg/Type'")
+    publish.add_argument('values', nargs='?', default='{}', help="the fields as YAML, e.g. \"{data: 1.5}\"")
+    publish.add_argument('--once', action='store_true', help='wait for a subscriber, publish once, exit')
+    publish.add_argument('--times', type=int, default=0, metavar='N', help='publish N times, then exit')
+    publish.add_argument('--rate', type=float, default=1.0, metavar='HZ', help='how often (default 1 Hz)')
+    publish.add_argument('--latched', action='store_true', help='transient local (late subscribers get it)')
+    for sub in (listing, echo, rate, publish):
         sub.add_argument('--wait', type=float, default=5.0, metavar='S',
                          help='how long to wait for discovery (the topic to appear)')
     args = parser.parse_args(argv)
     if getattr(args, 'count', 0) < 0 or getattr(args, 'window', 2) < 2 or getattr(args, 'duration', 0) < 0:
         parser.error('--count and --duration cannot be negative, --window must be at least 2')
+    if args.command == 'pub' and (args.times < 0 or not args.rate > 0):
+        parser.error('--times cannot be negative and --rate must be positive')
     return args
 
 
@@ -91,6 +105,49 @@ def _scalar_or_array(value, full, indent) -> str:
     if hasattr(value, 'item'):
         return _scalar_or_array(value.item(), full, indent)
     return str(value).lower() if isinstance(value, bool) else str(value)
+
+
+FLOAT_TYPES = ('float', 'double', 'float32', 'float64')
+
+
+class FieldError(ValueError):
+    """A value that does not fit its message field; the message names the field."""
+
+
+def from_yaml(msg_class, values, path=''):
+    """A message of `msg_class` with the fields in `values` (a mapping, nested for nested messages, a
+    list of mappings for a sequence of messages); FieldError naming the field that does not fit."""
+    from graph_common.msg_definitions import message_class
+    message = msg_class()
+    if values is None:
+        return message
+    if not isinstance(values, dict):
+        raise FieldError(f"{path or 'the message'} is a {msg_class.__name__}: give it as a mapping, not {values!r}")
+    fields = message.get_fields_and_field_types()
+    for key, value in values.items():
+        name = f'{path}.{key}' if path else key
+        if key not in fields:
+            raise FieldError(f"{msg_class.__name__} has no field '{name}' (its fields: {', '.join(fields)})")
+        field_type = fields[key]
+        inner = field_type.split('<', 1)[1].rstrip('>').split(',')[0] if '<' in field_type else field_type
+        inner = inner.split('[')[0]
+        many = field_type != inner
+        try:
+            if '/' in inner:                                    # a nested message, or a sequence of them
+                nested = message_class(inner)
+                value = ([from_yaml(nested, item, f'{name}[{i}]') for i, item in enumerate(value or [])]
+                         if many else from_yaml(nested, value, name))
+            elif inner in FLOAT_TYPES:                          # YAML's 1 is an int; ROS wants 1.0
+                value = [float(v) for v in value] if many else float(value)
+            elif inner == 'octet' and isinstance(value, int):   # a ROS byte given as a number
+                value = bytes([value])
+            setattr(message, key, value)
+        except FieldError:
+            raise
+        except (AssertionError, TypeError, ValueError) as error:
+            raise FieldError(f"field '{name}' ({field_type}) cannot take {value!r}"
+                             + (f': {error}' if str(error) else '')) from error
+    return message
 
 
 def _reads_back(text: str) -> bool:
@@ -153,7 +210,7 @@ def _discover(node, topic, wait_s):
 def main(argv=None):
     argv = sys.argv if argv is None else ['topic', *argv]
     args = parse_args(own_args(argv))
-    command = {'list': list_topics, 'echo': echo, 'hz': measure_rate}[args.command]
+    command = {'list': list_topics, 'echo': echo, 'hz': measure_rate, 'pub': publish}[args.command]
     return run_tool('topic_tool', argv, lambda node: command(node, args))
 
 
@@ -219,6 +276,51 @@ def echo(node, args) -> int:
     node.create_subscription(msg_class, name, on_message, qos)
     while not wanted or len(printed) < wanted:
         rclpy.spin_once(node, timeout_sec=0.1)
+    return 0
+
+
+def publish(node, args) -> int:
+    import rclpy
+    import yaml
+    from rclpy.duration import Duration
+    from rclpy.qos import DurabilityPolicy, QoSProfile
+
+    from graph_common.msg_definitions import message_class
+    try:
+        msg_class = message_class(args.type)
+        message = from_yaml(msg_class, yaml.safe_load(args.values))
+    except yaml.YAMLError as error:
+        print(f'error: the values are not YAML: {error}', file=sys.stderr)
+        return 1
+    except (ValueError, ImportError, AttributeError) as error:
+        print(f'error: {error}', file=sys.stderr)
+        return 1
+    qos = QoSProfile(depth=1 if args.latched else 10, durability=(
+        DurabilityPolicy.TRANSIENT_LOCAL if args.latched else DurabilityPolicy.VOLATILE))
+    publisher = node.create_publisher(msg_class, args.topic, qos)
+    if args.once:
+        deadline = time.monotonic() + args.wait
+        while publisher.get_subscription_count() == 0 and time.monotonic() < deadline:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        if publisher.get_subscription_count() == 0:
+            print(f'error: nothing subscribes to {publisher.topic_name} after {args.wait:g} s', file=sys.stderr)
+            return 1
+        publisher.publish(message)
+        if not publisher.wait_for_all_acked(Duration(nanoseconds=int(args.wait * 1e9))):
+            print(f'error: published on {publisher.topic_name} but not acknowledged within {args.wait:g} s',
+                  file=sys.stderr)
+            return 1
+        print(f'published once on {publisher.topic_name}')
+        return 0
+    sent, next_time = 0, time.monotonic()
+    while not args.times or sent < args.times:
+        publisher.publish(message)
+        sent += 1
+        print(f'publishing #{sent} on {publisher.topic_name}', flush=True)
+        next_time += 1.0 / args.rate
+        while time.monotonic() < next_time:
+            rclpy.spin_once(node, timeout_sec=max(0.0, min(0.05, next_time - time.monotonic())))
+    publisher.wait_for_all_acked(Duration(seconds=2))
     return 0
 
 if __name__ == '__main__':
