@@ -17,8 +17,8 @@ monitor and logger cannot tell the robot from its stand-in:
   counts: a driver that starts late receives every publisher's latched value
   in no particular order. `estop_at_start` makes a (re)started driver keep
   torque off until someone publishes false;
-- subscribes `servo_mode` (std_msgs/String, reliable), for the reward
-  monitor's reset sequence between episodes:
+- subscribes `servo_mode` (std_msgs/String, reliable), from the operator
+  (`topic pub servo_mode std_msgs/msg/String "data: reset" --once`) or a supervisor:
     'attach'  torque on, holding the present position;
     'detach'  torque off (the robot goes limp; commands are ignored);
     'reset'   move to robot_spec.NEUTRAL_POSE;
