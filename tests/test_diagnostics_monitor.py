@@ -38,7 +38,7 @@ def test_monitor_shows_what_the_servo_driver_reports(tmp_path, node_processes, r
     assert result.returncode == 0, result.stderr
     lines = result.stdout.splitlines()
     bus = [line for line in lines if 'servo_driver: servo bus (firmware on' in line]
-    assert bus and bus[0].startswith('OK'), result.stdout
+    assert bus and bus[0].split()[0] in ('OK', 'WARN'), result.stdout   # WARN: a slow feedback window
     assert any('servo_driver: hip_1 (servo id 1)' in line for line in lines), result.stdout
     assert any(line.strip().startswith('temperature') for line in lines), result.stdout
     assert unmatched.returncode == 1 and "none named '*no such node*'" in unmatched.stderr, unmatched.stderr

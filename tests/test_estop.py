@@ -17,7 +17,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool
 
 from fakes.realant_firmware_fake import RealAntFirmwareFake
-from servo_probe import start_driver
+from servo_probe import log_of, start_driver
 
 DETACH, ATTACH = b'detach_servos\n', b'attach_servos\n'
 WAIT = ['--wait', '30']            # discovery on a loaded CI machine can take seconds
@@ -85,12 +85,12 @@ def test_estop_reaches_the_servo_driver_once_and_from_the_keyboard(tmp_path, nod
         assert result.returncode == 0, result.stdout + result.stderr
         assert '/estop: ON (stopped) (sent by this tool)' in result.stdout
         assert 'servo_driver: servo bus (firmware on' in result.stdout and 'not see this stop' in result.stdout
-        assert count(DETACH) == 1
+        assert fake.wait_for(lambda: count(DETACH) == 1, 3.0)
         result = run_estop('--off', *WAIT)
         assert result.returncode == 0, result.stdout + result.stderr
         assert fake.wait_for(lambda: count(ATTACH) == 2, 3.0)
         assert run_estop('--on', *WAIT).returncode == 0
-        assert count(DETACH) == 2
+        assert fake.wait_for(lambda: count(DETACH) == 2, 3.0)
 
         keyboard = Keyboard()
         try:
@@ -105,13 +105,17 @@ def test_estop_reaches_the_servo_driver_once_and_from_the_keyboard(tmp_path, nod
             keyboard.press(' ')
             assert fake.wait_for(lambda: count(DETACH) == 3, 20.0)
 
-            # While the tool holds the stop, a driver that (re)starts comes up stopped.
+            # While the tool holds the stop, a driver that (re)starts comes up stopped: the held value
+            # reaches it within its estop grace (long here: discovery on a loaded machine is slow), and it
+            # never switches torque on.
             stop_process(driver)
             lines_before = len(fake.received_lines)
-            start_driver(node_processes, 'firmware', fake.port)
-            probe.wait_status('servo bus', lambda level, message, values: values['estop'] == 'true'
-                              and values['connected'] == 'true', timeout=30.0)
-            probe.spin_for(1.0)
+            restarted = start_driver(node_processes, 'firmware', fake.port, '-p', 'estop_grace_s:=20.0')
+            deadline = time.monotonic() + 30
+            while 'estop: switching servo torque off' not in log_of(restarted) and time.monotonic() < deadline:
+                time.sleep(0.1)
+            assert 'estop: switching servo torque off' in log_of(restarted), log_of(restarted)
+            probe.spin_for(0.5)
             assert ATTACH not in fake.received_lines[lines_before:]
 
             keyboard.press('q')

@@ -147,7 +147,8 @@ def test_bad_input_is_refused_with_a_message_naming_it(tmp_path, capsys):
 
 
 class Listener:
-    """Raw subscriptions that note each message's bytes (or Clock) and its arrival time."""
+    """Raw subscriptions that note each message's bytes (or Clock) and when it arrived: the middleware's
+    receive time (s), not when this test got round to it, so a busy test process cannot skew the pace."""
 
     def __init__(self, context, tmp_node_name='mcap_play_listener'):
         from rclpy.node import Node
@@ -158,8 +159,9 @@ class Listener:
 
     def listen(self, topic, msg_class, qos, raw=True):
         self.received[topic] = []
-        self.node.create_subscription(msg_class, topic,
-                                      lambda m: self.received[topic].append((time.monotonic(), m)), qos, raw=raw)
+        self.node.create_subscription(
+            msg_class, topic, lambda m, info: self.received[topic].append((info['received_timestamp'] / 1e9, m)),
+            qos, raw=raw)
 
     def spin_while(self, proc, timeout, until=lambda: False):
         deadline = time.monotonic() + timeout
@@ -172,7 +174,7 @@ class Listener:
 def test_player_sends_the_recorded_bytes_at_the_recorded_pace_with_its_clock_and_qos(
         node_processes, rclpy_context, tmp_path):
     path = tmp_path / 'episode_0000.mcap'
-    written = write_episode(path, 40)            # 2 s of poses
+    written = write_episode(path, 80)            # 4 s of poses: 2 s of playback at rate 2
     listener = Listener(rclpy_context)
     listener.listen('/rec/pose', PoseStamped, DEEP)
     listener.listen('/clock', Clock, DEEP_BEST_EFFORT, raw=False)
@@ -187,15 +189,15 @@ def test_player_sends_the_recorded_bytes_at_the_recorded_pace_with_its_clock_and
     poses = listener.received['/rec/pose']
     assert [data for _, data in poses] == written
     span = poses[-1][0] - poses[0][0]
-    # 39 steps of 50 ms at rate 2: 0.975 s (1.95 s if the rate were ignored, ~0 without pacing).
-    assert 0.5 < span < 1.8, f'took {span:.3f} s'
+    # 79 steps of 50 ms at rate 2: 1.975 s (3.95 s if the rate were ignored, ~0 without pacing).
+    assert 1.3 < span < 3.0, f'took {span:.3f} s'
     assert len(listener.received['/rec/estop']) == 1
 
     clocks = [m.clock.sec * 10**9 + m.clock.nanosec for _, m in listener.received['/clock']]
-    assert len(clocks) >= 50, f'/clock at 100 Hz for ~1 s of playback: {len(clocks)} messages'
-    assert all(START_NS <= c <= START_NS + 40 * STEP_NS for c in clocks), 'the recorded /clock was played'
-    assert clocks == sorted(clocks) and clocks[-1] - clocks[0] > 1_500_000_000
-    assert 'done: 41 messages published' in proc.log_path.read_text()
+    assert len(clocks) >= 100, f'/clock at 100 Hz for ~2 s of playback: {len(clocks)} messages'
+    assert all(START_NS <= c <= START_NS + 79 * STEP_NS for c in clocks), 'the recorded /clock was played'
+    assert clocks == sorted(clocks) and clocks[-1] - clocks[0] > 3_000_000_000
+    assert 'done: 81 messages published' in proc.log_path.read_text()
 
 
 def test_a_run_folder_plays_back_to_back_with_remapping_and_an_unfinished_episode(

@@ -1,6 +1,7 @@
 """topic, the embedded default's `ros2 topic list|echo|hz`, against publishers in this process over DDS."""
 import subprocess
 import threading
+import time
 
 import pytest
 import yaml
@@ -66,7 +67,7 @@ def test_list_echo_and_hz_see_the_graph(publishers):
     # Best effort and latched publishers are matched too; a long array is cut.
     image = topic('echo', '/t/image', '--once')
     assert image.returncode == 0, image.stderr
-    assert 'data: [0, 0, 0, 0, 0, 0, 0, 0, ... (300 values; --full prints them)]' in image.stdout
+    assert 'data: [' + ', '.join(['0'] * 16) + ', ... (300 values; --full prints them)]' in image.stdout
     assert yaml.safe_load(topic('echo', '/t/latched', '--once').stdout.split('---')[0]) == {'data': True}
 
     rate = topic('hz', '/t/image', '--duration', '4')
@@ -108,6 +109,9 @@ def test_pub_sends_yaml_as_messages_to_a_subscriber(rclpy_context):
     try:
         once = topic('pub', '/t/servo_mode', 'std_msgs/msg/String', 'data: standup', '--once', '--wait', '30')
         assert once.returncode == 0, once.stderr
+        deadline = time.monotonic() + 5                  # acknowledged: in the listener's queue by now
+        while not modes and time.monotonic() < deadline:
+            time.sleep(0.05)
         assert modes == ['standup']
         times = topic('pub', '/t/target', 'geometry_msgs/msg/PoseStamped',
                       '{header: {frame_id: arena}, pose: {position: {x: 1}}}', '--times', '30', '--rate', '20')
@@ -121,6 +125,28 @@ def test_pub_sends_yaml_as_messages_to_a_subscriber(rclpy_context):
     nobody = topic('pub', '/t/nobody', 'std_msgs/msg/Bool', 'data: true', '--once', '--wait', '1')
     assert nobody.returncode == 1 and 'nothing subscribes to /t/nobody' in nobody.stderr
     wrong = topic('pub', '/t/target', 'geometry_msgs/msg/PoseStamped', '{pose: {position: {x: fast}}}')
-    assert wrong.returncode == 1 and "field 'pose.position.x' (double) cannot take 'fast'" in wrong.stderr
+    assert wrong.returncode == 1 and "field 'pose.position.x' (double) takes a number, not 'fast'" in wrong.stderr
     unknown = topic('pub', '/t/target', 'geometry_msgs/msg/Posture', '{}')
     assert unknown.returncode == 1 and 'Posture' in unknown.stderr
+    # A Bool given 1 would go out as false through the unchecked setters: refused, naming the field.
+    number = topic('pub', '/t/flag', 'std_msgs/msg/Bool', 'data: 1')
+    assert number.returncode == 1 and "field 'data' (boolean) takes true or false, not 1" in number.stderr
+
+
+def test_from_yaml_checks_every_field_type_itself():
+    from sensor_msgs.msg import CameraInfo
+    from graph_common.topic import FieldError, from_yaml
+    info = from_yaml(CameraInfo, yaml.safe_load('{k: [1, 0, 0, 0, 1, 0, 0, 0, 1], d: [0.1], distortion_model: plumb_bob}'))
+    assert list(info.k) == [1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0] and list(info.d) == [0.1]
+    assert list(from_yaml(Image, {'data': [1, 2, 255]}).data) == [1, 2, 255]
+    for msg_class, values, says in [
+            (Bool, {'data': 'true'}, "'data' (boolean) takes true or false"),
+            (CameraInfo, {'k': [1.0] * 8}, "'k' (double[9]) takes exactly 9 values, got 8"),
+            (Image, {'data': [300]}, "'data[0]' (uint8) takes an integer in [0, 255]"),
+            (Image, {'encoding': 8}, "'encoding' (string) takes text"),
+            (Image, {'height': 2.5}, "'height' (uint32) takes an integer"),
+            (PoseStamped, {'pose': {'position': {'x': '1'}}}, "'pose.position.x' (double) takes a number")]:
+        with pytest.raises(FieldError, match=says.replace('[', r'\[').replace(']', r'\]').replace('(', r'\(')
+                           .replace(')', r'\)')):
+            from_yaml(msg_class, values)
+    assert yaml.safe_load(to_yaml(Image(data=[1] * 40)))['data'][:16] == [1] * 16

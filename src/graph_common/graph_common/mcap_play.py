@@ -295,21 +295,22 @@ class Player:
                 if self.anchor is None:
                     self.anchor = (time.monotonic(), position)
                 due = self.anchor[0] + (position - self.anchor[1]) / 1e9 / rate
-                self._wait_until(due, recording.start_ns - position_base)
+                self._wait_until(due, recording.start_ns - position_base, log_time)
                 self.publishers[topic].publish(data)
                 self.published += 1
                 progress.update(1)
             position_base = file_end
 
-    def _wait_until(self, due: float, position_to_file_time: int) -> None:
-        """Sleep until `due`, publishing /clock on the way: the recording's time at each instant."""
+    def _wait_until(self, due: float, position_to_file_time: int, next_log_time: int) -> None:
+        """Sleep until `due`, publishing /clock on the way: the recording's time at each instant, never
+        past the message waited for (a late wake-up must not run the clock ahead of the data)."""
         while True:
             now = time.monotonic()
             if self.clock_publisher is not None:
                 period = 1.0 / self.args.clock
                 if self.next_clock is None or now >= self.next_clock:
                     position_now = self.anchor[1] + int((now - self.anchor[0]) * self.args.rate * 1e9)
-                    self._publish_clock(position_to_file_time + position_now)
+                    self._publish_clock(min(position_to_file_time + position_now, next_log_time))
                     self.next_clock = now + period
             if now >= due:
                 return

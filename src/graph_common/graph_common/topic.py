@@ -22,6 +22,7 @@ subscriber has matched, then exit when it has acknowledged the message (exit cod
 import argparse
 import json
 import math
+import re
 import statistics
 import sys
 import time
@@ -29,7 +30,8 @@ from collections import deque
 
 from graph_common.cli import own_args, run_tool
 
-ARRAY_PREVIEW = 8
+ARRAY_PREVIEW = 16           # numbers shown of a longer array (an image's pixels)
+MESSAGE_LIST_PREVIEW = 64    # messages shown of a longer list (a DiagnosticArray's statuses are fewer)
 
 
 def parse_args(argv):
@@ -92,12 +94,18 @@ def _scalar_or_array(value, full, indent) -> str:
     if isinstance(value, float):
         if math.isnan(value):
             return '.nan'
-        return repr(value) if math.isfinite(value) else ('.inf' if value > 0 else '-.inf')
+        if not math.isfinite(value):
+            return '.inf' if value > 0 else '-.inf'
+        text = repr(value)          # YAML 1.1 reads '1e-05' as text: it wants '1.0e-05'
+        return text.replace('e', '.0e', 1) if 'e' in text and '.' not in text else text
     if isinstance(value, (list, tuple)) or hasattr(value, '__len__') and hasattr(value, '__getitem__'):
-        items = list(value) if full or len(value) <= ARRAY_PREVIEW else list(value[:ARRAY_PREVIEW])
-        if items and hasattr(items[0], 'get_fields_and_field_types'):
+        of_messages = len(value) and hasattr(value[0], 'get_fields_and_field_types')
+        preview = MESSAGE_LIST_PREVIEW if of_messages else ARRAY_PREVIEW
+        items = list(value) if full or len(value) <= preview else list(value[:preview])
+        if of_messages:
             pad = '  ' * (indent + 1)
-            return '\n'.join([''] + [f'{pad}-\n{to_yaml(item, full, indent + 2)}' for item in items])
+            cut = [] if len(items) == len(value) else [f'{pad}# ... {len(value) - len(items)} more; --full prints them']
+            return '\n'.join([''] + [f'{pad}-\n{to_yaml(item, full, indent + 2)}' for item in items] + cut)
         shown = ', '.join(_scalar_or_array(item.item() if hasattr(item, 'item') else item, full, indent)
                           for item in items)
         more = '' if len(items) == len(value) else f', ... ({len(value)} values; --full prints them)'
@@ -108,16 +116,58 @@ def _scalar_or_array(value, full, indent) -> str:
 
 
 FLOAT_TYPES = ('float', 'double', 'float32', 'float64')
+INTEGER_RANGES = {'int8': (-2**7, 2**7 - 1), 'uint8': (0, 2**8 - 1), 'char': (0, 2**8 - 1),
+                  'int16': (-2**15, 2**15 - 1), 'uint16': (0, 2**16 - 1),
+                  'int32': (-2**31, 2**31 - 1), 'uint32': (0, 2**32 - 1),
+                  'int64': (-2**63, 2**63 - 1), 'uint64': (0, 2**64 - 1)}
 
 
 class FieldError(ValueError):
     """A value that does not fit its message field; the message names the field."""
 
 
+def parse_field_type(field_type: str):
+    """rclpy's spelling of a field type -> (element type, 'one' | 'array' | 'sequence', size or bound):
+    'double' -> ('double', 'one', None); 'double[9]' -> ('double', 'array', 9);
+    'sequence<int32, 4>' -> ('int32', 'sequence', 4); 'string<=8' -> ('string', 'one', None)."""
+    match = re.fullmatch(r'sequence<(.+?)(?:,\s*(\d+))?>', field_type)
+    if match:
+        element, kind, size = match.group(1), 'sequence', int(match.group(2)) if match.group(2) else None
+    else:
+        match = re.fullmatch(r'(.+)\[(\d+)\]', field_type)
+        element, kind, size = (match.group(1), 'array', int(match.group(2))) if match else (field_type, 'one', None)
+    return element.split('<=')[0], kind, size
+
+
+def _element(element: str, value, name: str):
+    """One value converted for its element type, checked here: the generated setters check nothing
+    unless ROS_PYTHON_CHECK_FIELDS is set (and a Bool given 1 would go out as false)."""
+    from graph_common.msg_definitions import message_class
+    if '/' in element:
+        return from_yaml(message_class(element), value, name)
+    if element == 'boolean':
+        if not isinstance(value, bool):
+            raise FieldError(f"field '{name}' (boolean) takes true or false, not {value!r}")
+        return value
+    if element in FLOAT_TYPES:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise FieldError(f"field '{name}' ({element}) takes a number, not {value!r}")
+        return float(value)
+    if element in INTEGER_RANGES or element == 'octet':
+        low, high = INTEGER_RANGES.get(element, (0, 255))
+        if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+            raise FieldError(f"field '{name}' ({element}) takes an integer in [{low}, {high}], not {value!r}")
+        return bytes([value]) if element == 'octet' else value
+    if element in ('string', 'wstring'):
+        if not isinstance(value, str):
+            raise FieldError(f"field '{name}' (string) takes text, not {value!r} (quote it: \"{value}\")")
+        return value
+    raise FieldError(f"field '{name}' has a type this tool cannot fill: {element}")
+
+
 def from_yaml(msg_class, values, path=''):
     """A message of `msg_class` with the fields in `values` (a mapping, nested for nested messages, a
-    list of mappings for a sequence of messages); FieldError naming the field that does not fit."""
-    from graph_common.msg_definitions import message_class
+    list for arrays and sequences); FieldError naming the field that does not fit."""
     message = msg_class()
     if values is None:
         return message
@@ -128,25 +178,20 @@ def from_yaml(msg_class, values, path=''):
         name = f'{path}.{key}' if path else key
         if key not in fields:
             raise FieldError(f"{msg_class.__name__} has no field '{name}' (its fields: {', '.join(fields)})")
-        field_type = fields[key]
-        inner = field_type.split('<', 1)[1].rstrip('>').split(',')[0] if '<' in field_type else field_type
-        inner = inner.split('[')[0]
-        many = field_type != inner
+        element, kind, size = parse_field_type(fields[key])
+        if kind == 'one':
+            converted = _element(element, value, name)
+        else:
+            if not isinstance(value, list):
+                raise FieldError(f"field '{name}' ({fields[key]}) takes a list, not {value!r}")
+            if kind == 'array' and len(value) != size or kind == 'sequence' and size is not None and len(value) > size:
+                raise FieldError(f"field '{name}' ({fields[key]}) takes {'exactly' if kind == 'array' else 'at most'} "
+                                 f'{size} values, got {len(value)}')
+            converted = [_element(element, item, f'{name}[{i}]') for i, item in enumerate(value)]
         try:
-            if '/' in inner:                                    # a nested message, or a sequence of them
-                nested = message_class(inner)
-                value = ([from_yaml(nested, item, f'{name}[{i}]') for i, item in enumerate(value or [])]
-                         if many else from_yaml(nested, value, name))
-            elif inner in FLOAT_TYPES:                          # YAML's 1 is an int; ROS wants 1.0
-                value = [float(v) for v in value] if many else float(value)
-            elif inner == 'octet' and isinstance(value, int):   # a ROS byte given as a number
-                value = bytes([value])
-            setattr(message, key, value)
-        except FieldError:
-            raise
-        except (AssertionError, TypeError, ValueError) as error:
-            raise FieldError(f"field '{name}' ({field_type}) cannot take {value!r}"
-                             + (f': {error}' if str(error) else '')) from error
+            setattr(message, key, converted)
+        except (AssertionError, TypeError, ValueError, OverflowError) as error:
+            raise FieldError(f"field '{name}' ({fields[key]}) cannot take {value!r}: {error}") from error
     return message
 
 
@@ -303,7 +348,16 @@ def publish(node, args) -> int:
         while publisher.get_subscription_count() == 0 and time.monotonic() < deadline:
             rclpy.spin_once(node, timeout_sec=0.05)
         if publisher.get_subscription_count() == 0:
-            print(f'error: nothing subscribes to {publisher.topic_name} after {args.wait:g} s', file=sys.stderr)
+            subscribers = node.get_subscriptions_info_by_topic(publisher.topic_name)
+            if subscribers:         # there, but not matched: they want another QoS
+                wanted = sorted({f'{i.qos_profile.reliability.short_key}, {i.qos_profile.durability.short_key}'
+                                 for i in subscribers})
+                print(f'error: {len(subscribers)} subscriber(s) on {publisher.topic_name}, none matches this '
+                      f"publisher's QoS (they ask for {'; '.join(wanted)}; a latched topic needs --latched)",
+                      file=sys.stderr)
+            else:
+                print(f'error: nothing subscribes to {publisher.topic_name} after {args.wait:g} s',
+                      file=sys.stderr)
             return 1
         publisher.publish(message)
         if not publisher.wait_for_all_acked(Duration(nanoseconds=int(args.wait * 1e9))):

@@ -26,7 +26,7 @@ bringup:
   ros__parameters:
     backend: firmware          # firmware (RealAnt USB-serial ASCII) | dynamixel (Protocol 1.0, U2D2)
     port: /dev/ttyACM0
-    estop_at_start: false      # true: torque stays off until `estop --off` (graph_common estop) releases it
+    estop_at_start: false      # true: torque stays off until a latched estop false (`estop --off`, graph_common)
 
 /**/reward_monitor:
   ros__parameters:

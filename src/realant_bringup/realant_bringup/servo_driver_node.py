@@ -18,7 +18,8 @@ monitor and logger cannot tell the robot from its stand-in:
   in no particular order. `estop_at_start` makes a (re)started driver keep
   torque off until someone publishes false;
 - subscribes `servo_mode` (std_msgs/String, reliable), from the operator
-  (`topic pub servo_mode std_msgs/msg/String "data: reset" --once`) or a supervisor:
+  (`topic pub servo_mode std_msgs/msg/String "data: reset" --once --ros-args -r __ns:=/realant`)
+  or a supervisor:
     'attach'  torque on, holding the present position;
     'detach'  torque off (the robot goes limp; commands are ignored);
     'reset'   move to robot_spec.NEUTRAL_POSE;
@@ -45,9 +46,10 @@ Safety, in the order a command meets it:
    the goal they have (a far target is no longer pursued);
 5. when torque comes on (start, 'attach', estop released, reconnect) the
    goal is first set to the present position, so the servos do not jump to a
-   stale goal; at start, not before `estop_grace_s` (2 s) has passed or an
+   stale goal; at start, not before `estop_grace_s` (1 s) has passed or an
    estop value has arrived, so that a stop held elsewhere is obeyed from the
-   first moment.
+   first moment (as long as discovery takes less than that; `estop_at_start`
+   waits for a release, however long).
 Nothing moves before the first feedback: the step limit needs to know where
 the joints are.
 
@@ -182,9 +184,11 @@ class ServoDriver(Node):
             'no feedback for this long = device silent (ERROR in /diagnostics)'))
         self.declare_parameter('attach_on_start', True, described(
             'switch torque on once connected (else wait for servo_mode attach)'))
-        self.declare_parameter('estop_grace_s', 2.0, described(
+        self.declare_parameter('estop_grace_s', 1.0, described(
             "at start, torque stays off this long unless an estop value arrives first: a stop held by a "
-            "running estop tool reaches a (re)started driver only once DDS discovery has matched them"))
+            "running estop tool reaches a (re)started driver only once DDS discovery has matched them "
+            "(well under a second on an idle machine, up to ~3 s on a loaded one); estop_at_start is the "
+            "guarantee"))
         self.declare_parameter('estop_at_start', False, described(
             'start as if estop were on: torque stays off until an estop false arrives (a driver restarted '
             'after a stop then stays stopped even when no tool holds the stop any more)'))
@@ -324,8 +328,8 @@ class ServoDriver(Node):
         source_ns = info['source_timestamp']
         with self.lock:
             if source_ns < self.estop_source_ns:
-                self.get_logger().info(f'estop {str(msg.data).lower()} from another publisher ignored: older '
-                                       f'than the value in force')
+                self.get_logger().warning(f'estop {str(msg.data).lower()} from another publisher ignored: its '
+                                          f'source time is older than the value in force (clocks apart?)')
                 return
             self.estop_source_ns = source_ns
             changed = self.estop != msg.data
@@ -507,9 +511,11 @@ class ServoDriver(Node):
 
     def apply_torque(self):
         with self.lock:
-            if self._estop_pending() and not self.estop:
-                return   # a stop someone holds may still be on its way: leave the servos as they are
             want = self.torque_wanted and not self.estop
+            # Switching torque on waits out the estop grace (a held stop may still be on its way);
+            # switching it off never waits.
+            if want and self._estop_pending():
+                return
             latest = self.latest
         if want == self.torque_applied:
             return
@@ -576,6 +582,7 @@ class ServoDriver(Node):
             connected, lost_since, last_error = self.connected, self.lost_since, self.last_error
             silent_for = now - self.last_feedback_time if self.last_feedback_time is not None else None
             estop, torque_wanted, holding = self.estop, self.torque_wanted, self.holding
+            estop_pending = self._estop_pending()
             pose = self.moving_to_pose
             counts = dict(self.counts)
             latest = self.latest
@@ -592,6 +599,9 @@ class ServoDriver(Node):
             bus.message = f'no feedback for {silent_for:.1f} s: device not answering'
         elif estop:
             bus.level, bus.message = DiagnosticStatus.WARN, 'estop: torque off'
+        elif estop_pending:
+            bus.level = DiagnosticStatus.WARN
+            bus.message = 'starting: torque off until a held estop could have arrived (estop_grace_s)'
         elif rate < 0.7 * expected_rate:
             bus.level = DiagnosticStatus.WARN
             bus.message = f'feedback rate {rate:.1f} Hz is below the expected {expected_rate:.0f} Hz'
@@ -607,9 +617,10 @@ class ServoDriver(Node):
             'backend': self.backend_name,
             'port': self.backend.port,
             'connected': str(connected).lower(),
-            'torque wanted': str(torque_wanted and not estop).lower(),
+            'torque wanted': str(torque_wanted and not estop and not estop_pending).lower(),
             'estop': str(estop).lower(),
-            'commands': 'holding (watchdog)' if holding else (f'moving to {pose} pose' if pose else 'following'),
+            'commands': ('ignored (estop grace)' if estop_pending and not estop else 'holding (watchdog)' if holding
+                         else f'moving to {pose} pose' if pose else 'following'),
             'feedback rate hz': f'{rate:.1f}',
             'feedback messages': str(counts['feedback']),
             'parse errors': str(counters.parse_errors),
