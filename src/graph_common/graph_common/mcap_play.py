@@ -272,6 +272,7 @@ class Player:
         self.clock_publisher = (node.create_publisher(Clock, CLOCK_TOPIC, QoSProfile(depth=10))
                                 if args.clock is not None else None)
         self.published = 0
+        self.worst_lag_s = 0.0              # how far behind the recorded pace a message went out
 
     def total_messages(self) -> Optional[int]:
         counts = [r.topic_counts for r in self.recordings]
@@ -297,6 +298,7 @@ class Player:
                 due = self.anchor[0] + (position - self.anchor[1]) / 1e9 / rate
                 self._wait_until(due, recording.start_ns - position_base, log_time)
                 self.publishers[topic].publish(data)
+                self.worst_lag_s = max(self.worst_lag_s, time.monotonic() - due)
                 self.published += 1
                 progress.update(1)
             position_base = file_end
@@ -395,6 +397,9 @@ def _play(args, ros_args) -> int:
             return fail(error)
         player.wait_for_acknowledgements()
         print(f'done: {player.published} messages published', file=sys.stderr)
+        if player.worst_lag_s > 0.1:
+            warn(f'playback fell behind the recorded pace by up to {player.worst_lag_s:.2f} s (a slower --rate, '
+                 f'or fewer --topics, keeps it on time)')
         return 0
 
     remaps = [item for rule in args.remap for item in ('-r', rule)]
