@@ -131,9 +131,12 @@ def test_a_driver_follows_the_newest_of_several_publishers_and_can_start_stopped
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     operator_b = rclpy.create_node('operator_b', context=rclpy_context)
     release = operator_b.create_publisher(Bool, 'estop', latched)
+    operator_a = rclpy.create_node('operator_a', context=rclpy_context)
+    stop = operator_a.create_publisher(Bool, 'estop', latched)
     # Operator A stopped, then operator B released. A driver that starts after both receives both
-    # latched values, in no particular order, and must follow the newer: released.
-    probe.estop.publish(Bool(data=True))
+    # latched values, in no particular order, and must follow the newer: released. (Here they tend to
+    # arrive in the order they were sent; the rule itself is tested below with the order reversed.)
+    stop.publish(Bool(data=True))
     time.sleep(0.05)
     release.publish(Bool(data=False))
     with RealAntFirmwareFake(tmp_path / 'ttyACM_realant') as fake:
@@ -141,13 +144,13 @@ def test_a_driver_follows_the_newest_of_several_publishers_and_can_start_stopped
         probe.wait_for_driver()
         assert fake.wait_for(lambda: ATTACH in fake.received_lines, 10.0), fake.received_lines
         probe.wait_status('servo bus', lambda level, message, values: values['estop'] == 'false')
-        probe.estop.publish(Bool(data=True))                       # A again, newest now
+        stop.publish(Bool(data=True))                              # A again, newest now
         assert fake.wait_for(lambda: DETACH in fake.received_lines, 10.0)
         stop_process(driver)
 
     # With estop_at_start and no publisher left at all, torque stays off until someone releases it.
-    probe.node.destroy_publisher(probe.estop)
-    operator_b.destroy_publisher(release)
+    operator_a.destroy_node()
+    operator_b.destroy_node()
     with RealAntFirmwareFake(tmp_path / 'ttyACM_second') as fake:
         start_driver(node_processes, 'firmware', fake.port, '-p', 'estop_at_start:=true')
         probe.wait_status(fake.port, lambda level, message, values: values['estop'] == 'true'
@@ -201,3 +204,26 @@ def test_at_a_terminal_keys_need_no_enter_and_ctrl_c_leaves_the_terminal_as_it_w
 def select_ready(fd, timeout=0.1):
     import select
     return bool(select.select([fd], [], [], timeout)[0])
+
+
+def test_the_newest_estop_by_source_time_wins_whatever_the_arrival_order(tmp_path, ros_domain):
+    """servo_driver's rule, in-process: values given with their source times, the older one last."""
+    from rclpy.context import Context
+
+    from realant_bringup.servo_driver_node import ServoDriver
+    with RealAntFirmwareFake(tmp_path / 'ttyACM_realant') as fake:
+        context = Context()
+        rclpy.init(context=context, domain_id=ros_domain,
+                   args=['--ros-args', '-p', 'backend:=firmware', '-p', f'port:={fake.port}'])
+        try:
+            driver = ServoDriver(context=context)
+            try:
+                driver.on_estop(Bool(data=False), {'source_timestamp': 2_000})    # B released at t = 2
+                driver.on_estop(Bool(data=True), {'source_timestamp': 1_000})     # A stopped at t = 1
+                assert driver.estop is False
+                driver.on_estop(Bool(data=True), {'source_timestamp': 3_000})     # A stops again at t = 3
+                assert driver.estop is True
+            finally:
+                driver.destroy_node()
+        finally:
+            context.try_shutdown()

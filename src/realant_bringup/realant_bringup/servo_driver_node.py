@@ -162,8 +162,8 @@ def load_calibration(path) -> ServoCalibration:
 
 class ServoDriver(Node):
 
-    def __init__(self):
-        super().__init__('servo_driver')
+    def __init__(self, **node_options):
+        super().__init__('servo_driver', **node_options)   # node_options: e.g. a test's context
         self.declare_parameter('backend', 'firmware', described(
             "'firmware' (RealAnt board, USB-serial ASCII) or 'dynamixel' (Protocol 1.0 through a U2D2 adapter)"))
         self.declare_parameter('port', '', described(
