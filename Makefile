@@ -17,8 +17,9 @@ STARTED := $(shell date -u +%Y%m%dT%H%M%SZ)
 RUN_ID ?= $(STARTED)-$(TASK)-$(ALGO)-s$(SEED)
 GRAPH ?= src/realant_bringup/config/realant_sim_train.yaml
 DEMO_SECONDS ?= 60
+EVAL_EPISODES ?= 5
 
-.PHONY: setup build run demo test bench bench-learning bench-ablation clean
+.PHONY: setup build run eval demo test bench bench-learning bench-ablation clean
 
 setup: $(STAMP_BUILD)
 
@@ -40,6 +41,16 @@ run: $(STAMP_BUILD)
 	  --param reward_monitor:task:=$(TASK) --param reward_monitor:algorithm:=$(ALGO) \
 	  --param reward_monitor:seed:=$(SEED) --param learner:algorithm:=$(ALGO) \
 	  --param learner:episodes:=$(EPISODES) --param learner:seed:=$(SEED) \
+	  --param learner:run_dir:=runs/$(RUN_ID) --param episode_logger:run_id:=$(RUN_ID)
+
+# The trained policy of runs/$(RUN_ID), deterministically, without training (same TASK and ALGO as it was trained with).
+eval: $(STAMP_BUILD)
+	@test -n "$(filter command line,$(origin RUN_ID))" || { echo "error: name the run to evaluate: make eval RUN_ID=<run-id> TASK=... ALGO=..."; exit 1; }
+	@test -d runs/$(RUN_ID)/checkpoints || { echo "error: runs/$(RUN_ID) has no checkpoints to evaluate"; exit 1; }
+	$(WITH_ENV) ros2run graph_common bringup $(GRAPH) --log-dir runs/$(RUN_ID)/logs/$(STARTED)-eval \
+	  --param reward_monitor:task:=$(TASK) --param reward_monitor:algorithm:=$(ALGO) \
+	  --param reward_monitor:seed:=$(SEED) --param learner:algorithm:=$(ALGO) --param learner:evaluate:=true \
+	  --param learner:episodes:=$(EVAL_EPISODES) --param learner:seed:=$(SEED) \
 	  --param learner:run_dir:=runs/$(RUN_ID) --param episode_logger:run_id:=$(RUN_ID)
 
 demo: $(STAMP_BUILD)

@@ -233,3 +233,63 @@ def test_action_history_and_n_step_returns_shape_what_is_stored(rclpy_context, n
     lower, upper = robot_spec.JOINT_LOWER, robot_spec.JOINT_UPPER
     assert commanded == pytest.approx((lower + upper) / 2 + actions * (upper - lower) / 2, abs=1e-5)
     scripted.node.destroy_node()
+
+
+def test_evaluation_runs_the_checkpoint_deterministically_and_changes_nothing(rclpy_context, node_processes, tmp_path):
+    from rl_agents import make_agent
+    from rl_agents.checkpoint import save_checkpoint
+    from rl_agents.learning_curve import append_episode
+    from rl_agents.replay_buffer import ReplayBuffer
+    run_dir = tmp_path / 'run'
+    missing = node_processes.start('rl_agents', 'learner', '-p', 'evaluate:=true', '-p', f'run_dir:={run_dir}',
+                                   namespace='/realant', name='learner_without_checkpoint')
+    assert missing.wait(60) == 1 and 'evaluate: no checkpoint in' in missing.log_path.read_text()
+
+    # A trained run: 2 episodes, 5 updates, its checkpoint and records.
+    agent = make_agent('td3', 29 * 4, 8, {'hidden_sizes': [16, 16], 'batch_size': 2})
+    buffer = ReplayBuffer((29 * 4,), 8, 200_000, seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(6):
+        buffer.add(rng.normal(size=29 * 4), rng.uniform(-1, 1, 8), -0.01, rng.normal(size=29 * 4), False)
+    agent.update(buffer, 5)
+    save_checkpoint(run_dir, agent, buffer, {'episode': 2, 'env_steps': 6, 'pending_updates': 0})
+    append_episode(run_dir, {'episode': 1, 'return': -0.06, 'steps': 6, 'reason': 'time_limit'})
+    checkpoints = {p: p.stat().st_mtime_ns for p in (run_dir / 'checkpoints').rglob('*')}
+    records = (run_dir / 'episodes.jsonl').read_text()
+
+    scripted = None
+    try:
+        proc = node_processes.start(
+            'rl_agents', 'learner', '-p', 'algorithm:=td3', '-p', 'evaluate:=true', '-p', 'episodes:=2',
+            '-p', f'run_dir:={run_dir}', '-p', 'hyperparameters:="{hidden_sizes: [16, 16], batch_size: 2}"',
+            namespace='/realant')
+        node = rclpy.create_node('scripted_robot', context=rclpy_context)
+        executor = SingleThreadedExecutor(context=rclpy_context)
+        executor.add_node(node)
+        scripted = ScriptedRobot(node, executor)
+        first_commands = []
+        for episode in (2, 3):      # numbered after the 2 training episodes
+            assert scripted.wait(lambda: scripted.requests and scripted.requests[-1] == episode, timeout=60), \
+                proc.log_path.read_text()
+            scripted.commands.clear()
+            for k in range(3):
+                scripted.step(episode, k, scripted.observe())
+                assert scripted.wait(lambda: len(scripted.commands) == k + 1, timeout=10)
+            first_commands.append(scripted.commands[0])
+            scripted.step(episode, 3, scripted.observe(), truncated=True, reason='time_limit')
+        assert proc.wait(60) == 0, proc.log_path.read_text()
+    finally:
+        if scripted is not None:
+            scripted.node.destroy_node()
+    # The same observation at each episode's start gets the same action: no exploration noise.
+    assert first_commands[0] == first_commands[1]
+    evaluated = [json.loads(line) for line in (run_dir / 'evaluation.jsonl').read_text().splitlines()]
+    assert [(r['episode'], r['steps'], r['trained_episodes'], r['updates']) for r in evaluated] == [
+        (2, 3, 2, 5), (3, 3, 2, 5)]
+    summary = json.loads((run_dir / 'evaluation_summary.json').read_text())
+    assert summary['episodes'] == 2 and summary['episode_ends'] == {'time_limit': 2}
+    assert summary['mean_return'] == pytest.approx(-0.03)
+    # Nothing of the training changed: no checkpoint written, no training record added.
+    assert {p: p.stat().st_mtime_ns for p in (run_dir / 'checkpoints').rglob('*')} == checkpoints
+    assert (run_dir / 'episodes.jsonl').read_text() == records
+    assert 'evaluation: 2 episodes of the policy after 2 training episodes' in proc.log_path.read_text()

@@ -54,11 +54,13 @@ TOPICS = {'/realant/camera/image_raw', '/realant/camera/camera_info', '/realant/
           '/realant/joint_commands', '/realant/pose', '/realant/twist', '/realant/episode_status', '/clock'}
 
 
-def run_graph(tmp_path: Path, episodes: int):
+def run_graph(tmp_path: Path, episodes: int, *params):
     graph = tmp_path / f'graph_{episodes}.yaml'
     graph.write_text(GRAPH.format(episodes=episodes, run_dir=tmp_path / 'run', output_dir=tmp_path))
+    overrides = [item for param in params for item in ('--param', param)]
     return subprocess.run(['ros2run', 'graph_common', 'bringup', str(graph), '--log-dir',
-                           str(tmp_path / f'logs_{episodes}')], capture_output=True, text=True, timeout=240)
+                           str(tmp_path / f'logs_{episodes}{"_".join(params)[:20]}'), *overrides],
+                          capture_output=True, text=True, timeout=240)
 
 
 def read_mcap(path: Path):
@@ -157,3 +159,14 @@ def test_training_graph_logs_every_episode_and_resumes(ros_domain, rclpy_context
     assert 'resumed from' in (tmp_path / 'logs_3' / 'learner.log').read_text()
     assert (run / 'episode_0002.mcap').exists()
     assert json.loads((run / 'summary.json').read_text())['episodes'] == 3
+
+    # Evaluated: the trained policy, one more episode (number 3), nothing trained or stored.
+    checkpoints = sorted((run / 'checkpoints').glob('ckpt_*'))
+    result = run_graph(tmp_path, 1, 'learner:evaluate:=true')
+    assert result.returncode == 0, result.stdout + result.stderr
+    evaluated = [json.loads(line) for line in (run / 'evaluation.jsonl').read_text().splitlines()]
+    assert [(r['episode'], r['trained_episodes']) for r in evaluated] == [(3, 3)]
+    assert sorted((run / 'checkpoints').glob('ckpt_*')) == checkpoints
+    assert len((run / 'episodes.jsonl').read_text().splitlines()) == 3
+    _, _, metadata, _ = read_mcap(run / 'episode_0003.mcap')
+    assert float(metadata['episode']['return']) == pytest.approx(evaluated[0]['return'])

@@ -26,6 +26,14 @@ the state before them. Then it asks the monitor for
 the next episode on `learner/next_episode` (std_msgs/Int64, transient local;
 -1 while busy). After `episodes` episodes it writes the learning curve PNG,
 prints a summary and exits.
+
+With `evaluate: true` it trains nothing: it loads the run's last checkpoint and
+runs `episodes` more episodes with the policy's deterministic action (no
+exploration noise, no warm-up), stores nothing in the buffer and writes no
+checkpoint; each episode goes to `evaluation.jsonl` and TensorBoard
+(`evaluation/return`), and it ends with the mean return and how episodes ended
+(`evaluation_summary.json`). The episodes are numbered after the training
+episodes, so the logger's MCAP files of both sit side by side.
 """
 import importlib
 import json
@@ -93,9 +101,12 @@ class Learner(Node):
             'CPU threads for torch (0 = torch\'s default, one per core); graphs sharing a machine want '
             'cores / graphs, or the threads of one wait on another\'s (20x slower seen on 2 cores)'))
         self.declare_parameter('diagnostics_period_s', 1.0, described('how often /diagnostics is published (wall time)'))
+        self.declare_parameter('evaluate', False, described(
+            "run the checkpoint's policy deterministically for `episodes` episodes: no training, nothing stored"))
         get = lambda name: self.get_parameter(name).value  # noqa: E731
 
         self.algorithm = get('algorithm')
+        self.evaluate = get('evaluate')
         self.episodes = get('episodes')
         self.warmup_episodes = get('warmup_episodes')
         self.max_updates = get('max_updates_per_episode')
@@ -125,14 +136,23 @@ class Learner(Node):
         # pending_updates: the updates of the training round after the last episode, until they are done.
         self.counters = {'episode': 0, 'env_steps': 0, 'pending_updates': 0}
         checkpoint = load_latest(self.run_dir)
+        if checkpoint is None and self.evaluate:
+            raise ValueError(f'evaluate: no checkpoint in {self.run_dir}/checkpoints to evaluate (train first, '
+                             'with the same run_dir)')
         if checkpoint is not None:
             self.counters.update(checkpoint.restore(self.agent, self.buffer))
-            self.get_logger().info(f'resumed from {checkpoint.path}: episode {self.counters["episode"]}, '
-                                   f'{len(self.buffer)} transitions, {self.agent.num_updates} updates')
-        dropped = keep_episodes(self.run_dir, self.counters['episode'])
-        if dropped:
-            self.get_logger().warn(f'{dropped} episode record(s) newer than the checkpoint dropped: '
-                                   'those episodes run again')
+            self.get_logger().info(f'{"evaluating" if self.evaluate else "resumed from"} {checkpoint.path}: '
+                                   f'episode {self.counters["episode"]}, {len(self.buffer)} transitions, '
+                                   f'{self.agent.num_updates} updates')
+        if not self.evaluate:
+            dropped = keep_episodes(self.run_dir, self.counters['episode'])
+            if dropped:
+                self.get_logger().warn(f'{dropped} episode record(s) newer than the checkpoint dropped: '
+                                       'those episodes run again')
+        self.evaluated = []             # evaluate: this call's episode records
+        evaluation_log = self.run_dir / 'evaluation.jsonl'
+        self.earlier_evaluations = (len(evaluation_log.read_text().splitlines())
+                                    if self.evaluate and evaluation_log.exists() else 0)
         from torch.utils.tensorboard import SummaryWriter
         self.tensorboard = SummaryWriter(str(self.run_dir / 'tensorboard'))
 
@@ -161,9 +181,11 @@ class Learner(Node):
         self.skipped_steps = 0
         self.labels = {}                # task, algorithm, seed as the monitor reports them
         self.done = False
-        self.progress = tqdm(total=self.episodes, initial=min(self.counters['episode'], self.episodes),
-                             desc=f'{self.algorithm} episodes', unit='ep', dynamic_ncols=True)
-        if self.counters['pending_updates']:
+        self.progress = tqdm(total=self.episodes,
+                             initial=0 if self.evaluate else min(self.counters['episode'], self.episodes),
+                             desc=f'{self.algorithm} {"evaluation " if self.evaluate else ""}episodes', unit='ep',
+                             dynamic_ncols=True)
+        if self.counters['pending_updates'] and not self.evaluate:
             self._resume_training()
             if not rclpy.ok():
                 return      # stopped again while training: the updates are still pending
@@ -176,7 +198,7 @@ class Learner(Node):
         except ValueError as error:
             self.log.error(f'ignoring episode_status: {error}')
             return
-        if self.done or step.episode != self.counters['episode']:
+        if self.done or step.episode != self.current_episode:
             return   # not the episode this learner asked for (e.g. a resumed run's monitor is behind)
         self.labels = step.labels
         if self.reward_scale is None:
@@ -215,13 +237,17 @@ class Learner(Node):
         self.episode_steps += 1
 
     def _step(self, observation, step):
-        self.state = 'acting'
-        if self.previous is not None:
+        self.state = 'evaluating' if self.evaluate else 'acting'
+        if self.previous is not None and not self.evaluate:
             self._store(*self.previous, step.reward, observation, step.terminated, step.done)
+        elif self.previous is not None:
+            self.episode_steps += 1
         if step.done:
             self._end_episode(step)
             return
-        if self.counters['episode'] < self.warmup_episodes:
+        if self.evaluate:
+            action = self.agent.act(observation, deterministic=True)
+        elif self.counters['episode'] < self.warmup_episodes:
             action = self.rng.uniform(-1.0, 1.0, self.spec.action_dim)
         else:
             action = self.agent.act(observation)
@@ -238,7 +264,7 @@ class Learner(Node):
         the last one is stored with the previous observation in that place. A truncation without an
         observation cannot be stored honestly and is dropped.
         """
-        if self.previous is not None and step.terminated:
+        if self.previous is not None and step.terminated and not self.evaluate:
             previous_observation, _ = self.previous
             self._store(*self.previous, step.reward, previous_observation, True, True)
         self.log.warn(f'episode {step.episode} ended ({step.reason}) without an observation at its last step')
@@ -253,6 +279,9 @@ class Learner(Node):
 
     # --- between episodes ---
     def _end_episode(self, step):
+        if self.evaluate:
+            self._end_evaluation_episode(step)
+            return
         episode = self.counters['episode']
         self.next_episode_pub.publish(Int64(data=-1))      # busy: the robot stands while we train
         self.counters['episode'] = episode + 1
@@ -282,6 +311,24 @@ class Learner(Node):
         self.previous, self.episode_steps, self.episode_actions = None, 0, []
         self.past_actions[:] = 0.0
         self.returns.clear()    # a truncation without an observation leaves windows that cannot be closed
+        self.spec.reset()
+        self._ask_for_episode()
+
+    def _end_evaluation_episode(self, step):
+        record = {'episode': self.current_episode, 'return': step.episode_return, 'steps': self.episode_steps,
+                  'reason': step.reason, 'terminated': step.terminated,
+                  'trained_episodes': self.counters['episode'], 'updates': self.agent.num_updates,
+                  'saturated_action_fraction': round(saturated_fraction(self.episode_actions), 4)}
+        self.evaluated.append(record)
+        with open(self.run_dir / 'evaluation.jsonl', 'a') as stream:
+            stream.write(json.dumps(record) + '\n')
+        self.last_return = step.episode_return
+        self.tensorboard.add_scalar('evaluation/return', step.episode_return, self.counters['env_steps'])
+        self.tensorboard.flush()
+        self.progress.update(1)
+        self.progress.set_postfix_str(f'return {step.episode_return:.3f} | steps {self.episode_steps}', refresh=True)
+        self.previous, self.episode_steps, self.episode_actions = None, 0, []
+        self.past_actions[:] = 0.0
         self.spec.reset()
         self._ask_for_episode()
 
@@ -328,6 +375,8 @@ class Learner(Node):
         skipped_now, self.skipped_reported = self.skipped_steps - self.skipped_reported, self.skipped_steps
         if self.state == 'acting':
             message = f'episode {self.counters["episode"]}: acting, step {self.episode_steps}'
+        elif self.state == 'evaluating':
+            message = f'evaluation episode {self.current_episode}: acting deterministically, step {self.episode_steps}'
         elif self.state == 'training':
             message = f'training after episode {self.counters["episode"] - 1}' + (f': {progress}' if progress else '')
         elif self.state == 'waiting':
@@ -363,6 +412,15 @@ class Learner(Node):
         self.tensorboard.flush()
 
     def _ask_for_episode(self):
+        if self.evaluate:
+            if len(self.evaluated) >= self.episodes:
+                self._finish_evaluation()
+                return
+            # Numbered after the training episodes (and any earlier evaluation of this run).
+            self.current_episode = self.counters['episode'] + len(self.evaluated) + self.earlier_evaluations
+            self.state = 'waiting'
+            self.next_episode_pub.publish(Int64(data=self.current_episode))
+            return
         if self.counters['episode'] >= self.episodes:
             self._finish()
             return
@@ -372,6 +430,31 @@ class Learner(Node):
         # random actions of its first episodes.
         self.rng = np.random.default_rng([self.seed, self.current_episode])
         self.next_episode_pub.publish(Int64(data=self.counters['episode']))
+
+    def _finish_evaluation(self):
+        self.done = True
+        self.state = 'finished'
+        self._publish_diagnostics()
+        self.progress.close()
+        returns = np.array([r['return'] for r in self.evaluated])
+        ends = {}
+        for record in self.evaluated:
+            ends[record['reason']] = ends.get(record['reason'], 0) + 1
+        summary = {'algorithm': self.algorithm, 'checkpoint_episodes': self.counters['episode'],
+                   'updates': self.agent.num_updates, 'episodes': len(returns),
+                   'mean_return': float(returns.mean()), 'std_return': float(returns.std()),
+                   'min_return': float(returns.min()), 'max_return': float(returns.max()),
+                   'episode_ends': ends, 'returns': returns.tolist()}
+        (self.run_dir / 'evaluation_summary.json').write_text(json.dumps(summary, indent=2))
+        print('\n'.join([
+            '',
+            f'=== {self.algorithm} evaluation: {len(returns)} episodes of the policy after '
+            f'{self.counters["episode"]} training episodes ({self.agent.num_updates} updates), no exploration ===',
+            f'  return: mean {returns.mean():.4g} ± {returns.std():.2g} (min {returns.min():.4g}, '
+            f'max {returns.max():.4g})',
+            f'  how episodes ended: {", ".join(f"{k} {v}" for k, v in sorted(ends.items()))}',
+            f'  per episode: {self.run_dir / "evaluation.jsonl"}; summary {self.run_dir / "evaluation_summary.json"}',
+        ]), flush=True)
 
     def _finish(self):
         self.done = True
