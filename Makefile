@@ -18,6 +18,7 @@ RUN_ID ?= $(STARTED)-$(TASK)-$(ALGO)-s$(SEED)
 GRAPH ?= src/realant_bringup/config/realant_sim_train.yaml
 DEMO_SECONDS ?= 60
 EVAL_EPISODES ?= 5
+BENCH_EVAL_EPISODES ?= 3
 
 .PHONY: setup build run eval demo test bench bench-learning bench-ablation clean
 
@@ -68,7 +69,7 @@ bench: $(STAMP_BUILD)
 
 JOBS ?= 1
 bench-learning: $(STAMP_BUILD)
-	$(WITH_ENV) python bench/learning.py --jobs $(JOBS)
+	$(WITH_ENV) python bench/learning.py --jobs $(JOBS) --evaluate $(BENCH_EVAL_EPISODES)
 
 bench-ablation: $(STAMP_BUILD)
 	$(WITH_ENV) python bench/learner_ablation.py --camera-model --action-history 3 --set n_step=3 --seeds 0 1 --reference-poses

@@ -16,6 +16,8 @@ run: each (task, algorithm, seed) run keeps its directory under --out, a finishe
 reused by the next call, and an interrupted run resumes from its learner checkpoint. A run stops as
 soon as it reaches its threshold (--run-to-the-end to keep going), since the figure is the time to it.
 Runs go seed by seed, REDQ first, so an interrupted grid has the most comparable figures.
+With --evaluate N, each finished run's last checkpoint then acts N episodes without exploration (the
+learner's `evaluate` mode: nothing trained or stored), once; results.md gets a table of those.
 With --jobs N, N runs go at once, each graph on its own ROS_DOMAIN_ID (from ROS_DOMAIN_ID, default 150,
 upwards); a graph takes about 1.5 cores while it acts, one core while it trains, so N = cores / 2.
 """
@@ -107,6 +109,70 @@ def read_records(run_dir):
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
 
 
+def bringup_command(out_dir, task, algo, seed, run_dir, params, log_dir='logs'):
+    """The bringup of the training graph without its episode logger (spares the disk), for one run."""
+    graph = out_dir / f'graph_without_logger_{task}-{algo}-s{seed}.yaml'
+    graph.write_text(GRAPH.read_text().replace(', "graph_common/episode_logger"]', ']').replace(
+        'console: ["learner"]', 'console: []'))
+    params = [f'reward_monitor:task:={task}', f'reward_monitor:algorithm:={algo}', f'learner:algorithm:={algo}',
+              f'learner:seed:={seed}', f'reward_monitor:seed:={seed}', f'learner:run_dir:={run_dir}', *params]
+    command = ['ros2run', 'graph_common', 'bringup', str(graph), '--log-dir', str(run_dir / log_dir)]
+    for p in params:
+        command += ['--param', p]
+    return command
+
+
+def graph_environment(domain_id):
+    env = dict(os.environ)
+    if domain_id is not None:
+        env['ROS_DOMAIN_ID'] = str(domain_id)
+    return env
+
+
+def evaluate_run(result, out_dir, episodes, extra_params, domain_id=None):
+    """`episodes` deterministic episodes of a finished run's last checkpoint (learner `evaluate`), once:
+    result['evaluation'] from its evaluation.jsonl (full-length returns, as the threshold counts them)."""
+    task, algo, seed = result['task'], result['algorithm'], result['seed']
+    run_dir = out_dir / f'{task}-{algo}-s{seed}'
+    log_path = run_dir / 'evaluation.jsonl'
+
+    def records():
+        return [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()] \
+            if log_path.exists() else []
+    missing = episodes - len(records())
+    if missing > 0:
+        if STOPPING.is_set():
+            raise KeyboardInterrupt('stopping')
+        command = bringup_command(out_dir, task, algo, seed, run_dir,
+                                  ['learner:evaluate:=true', f'learner:episodes:={missing}', *extra_params],
+                                  log_dir='logs-evaluation')
+        with open(out_dir / f'{task}-{algo}-s{seed}.log', 'a') as log:
+            process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT,
+                                       env=graph_environment(domain_id))
+            with RUNNING_LOCK:
+                RUNNING.add(process)
+            try:
+                process.wait()
+            finally:
+                with RUNNING_LOCK:
+                    RUNNING.discard(process)
+        if STOPPING.is_set():
+            raise KeyboardInterrupt(f'evaluation of {task}-{algo}-s{seed} was stopped')
+    evaluated = records()[:episodes]
+    length = episode_length()
+    returns = [full_length_return(r, length) for r in evaluated]
+    ends = {}
+    for r in evaluated:
+        ends[r['reason']] = ends.get(r['reason'], 0) + 1
+    result['evaluation'] = {
+        'episodes': len(evaluated), 'after_training_episodes': evaluated[0]['trained_episodes'] if evaluated else None,
+        'mean_return': float(np.mean(returns)) if returns else None,
+        'min_return': float(np.min(returns)) if returns else None,
+        'reaches_threshold': bool(returns) and float(np.mean(returns)) >= THRESHOLDS[task],
+        'episode_ends': ends}
+    return result
+
+
 def run_one(task, algo, seed, episodes, out_dir, extra_params, stop_at_threshold=True, report_only=False,
             domain_id=None):
     run_dir = out_dir / f'{task}-{algo}-s{seed}'
@@ -124,18 +190,8 @@ def run_one(task, algo, seed, episodes, out_dir, extra_params, stop_at_threshold
     if report_only:
         return {'task': task, 'algorithm': algo, 'seed': seed, 'not_run': True, 'minutes_to_threshold': None,
                 'episodes_done_so_far': len(read_records(run_dir))}
-    graph = out_dir / f'graph_without_logger_{task}-{algo}-s{seed}.yaml'
-    graph.write_text(GRAPH.read_text().replace(', "graph_common/episode_logger"]', ']').replace(
-        'console: ["learner"]', 'console: []'))
-    params = [f'reward_monitor:task:={task}', f'reward_monitor:algorithm:={algo}', f'learner:algorithm:={algo}',
-              f'learner:episodes:={episodes}', f'learner:seed:={seed}', f'reward_monitor:seed:={seed}',
-              f'learner:run_dir:={run_dir}', *extra_params]
-    command = ['ros2run', 'graph_common', 'bringup', str(graph), '--log-dir', str(run_dir / 'logs')]
-    for p in params:
-        command += ['--param', p]
-    env = dict(os.environ)
-    if domain_id is not None:
-        env['ROS_DOMAIN_ID'] = str(domain_id)
+    command = bringup_command(out_dir, task, algo, seed, run_dir, [f'learner:episodes:={episodes}', *extra_params])
+    env = graph_environment(domain_id)
     if STOPPING.is_set():
         raise KeyboardInterrupt('stopping')
     started, started_at = time.monotonic(), time.strftime('%Y-%m-%dT%H:%M:%S')
@@ -251,6 +307,17 @@ def results_markdown(runs):
                                                    is not None else 'not reached') for r in own)
         rows.append(f'| {task} | {algo} | {len(own)} | {len(minutes)} | {by_seed} | '
                     + (f'**{np.median(minutes):.2f}**' if minutes else '—') + ' |')
+    evaluated = [r for r in finished if r.get('evaluation', {}).get('episodes')]
+    if evaluated:
+        rows += ['', '| task | algorithm | seed | policy after (episodes) | evaluation episodes | mean return, '
+                 'deterministic (full length) | worst | at the threshold? | how episodes ended |', '|' + '---|' * 9]
+        for r in evaluated:
+            e = r['evaluation']
+            rows.append('| ' + ' | '.join([
+                r['task'], r['algorithm'], str(r['seed']), str(e['after_training_episodes']), str(e['episodes']),
+                f"**{_number(e['mean_return'])}**", _number(e['min_return']),
+                'yes' if e['reaches_threshold'] else 'no',
+                ', '.join(f'{reason} {n}' for reason, n in e['episode_ends'].items())]) + ' |')
     return '\n'.join(rows) + '\n'
 
 
@@ -322,8 +389,20 @@ def run_all(configs, args):
     def one(config):
         domain_id = free_domains.get()
         try:
-            return run_one(*config, args.episodes, args.out, params, not args.run_to_the_end, args.report,
-                           domain_id=domain_id)
+            result = run_one(*config, args.episodes, args.out, params, not args.run_to_the_end, args.report,
+                             domain_id=domain_id)
+            finished = not result.get('not_run') and (result.get('minutes_to_threshold') is not None
+                                                       or result.get('episodes', 0) >= args.episodes)
+            if args.evaluate and finished and (args.out / f'{config[0]}-{config[1]}-s{config[2]}' /
+                                               'checkpoints').is_dir():
+                if args.report:      # report: what was evaluated so far, nothing run
+                    path = args.out / f'{config[0]}-{config[1]}-s{config[2]}' / 'evaluation.jsonl'
+                    if path.exists():
+                        evaluate_run(result, args.out, min(args.evaluate, len(path.read_text().splitlines())),
+                                     params, domain_id)
+                else:
+                    evaluate_run(result, args.out, args.evaluate, params, domain_id)
+            return result
         finally:
             free_domains.put(domain_id)
 
@@ -357,6 +436,9 @@ def main():
                         help='keep training after the threshold is reached (default: stop the run there)')
     parser.add_argument('--report', action='store_true',
                         help='run nothing: report the runs finished so far under --out (the others as not_run)')
+    parser.add_argument('--evaluate', type=int, default=0, metavar='N',
+                        help="after each finished run, N episodes of its last checkpoint's policy without "
+                             'exploration (learner evaluate); reused once made')
     parser.add_argument('--jobs', type=int, default=1,
                         help='runs at once, each on its own ROS_DOMAIN_ID (about 2 cores per run)')
     args = parser.parse_args()

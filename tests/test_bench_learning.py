@@ -100,3 +100,40 @@ def test_the_results_tables_list_each_run_and_the_median_over_the_seeds_that_rea
     assert '| stand | redq | 3 | 2 | s0: 5.92, s1: 5.28, s2: not reached | **5.60** |' in lines
     assert '| stand | td3 | 1 | 0 | s0: not reached | — |' in lines
     assert not any(line.startswith('| turn |') for line in lines)        # not run: no row
+
+
+def test_evaluation_runs_once_with_the_learners_evaluate_mode_and_gets_its_own_table(tmp_path, monkeypatch):
+    """evaluate_run with the graph replaced by a process that appends what the learner's evaluation writes."""
+    import json
+    import subprocess
+    run_dir = tmp_path / 'stand-redq-s0'
+    run_dir.mkdir()
+    commands = []
+    real_popen = subprocess.Popen
+    episodes = [{'episode': 40, 'return': -0.005, 'steps': 200, 'reason': 'time_limit', 'terminated': False,
+                 'trained_episodes': 40},
+                {'episode': 41, 'return': -0.003, 'steps': 100, 'reason': 'left_arena', 'terminated': False,
+                 'trained_episodes': 40}]
+
+    def fake_graph(command, **kwargs):
+        commands.append(command)
+        lines = ''.join(json.dumps(e) + '\n' for e in episodes)
+        script = f"open({str(run_dir / 'evaluation.jsonl')!r}, 'a').write({lines!r})"
+        return real_popen([sys.executable, '-c', script], **kwargs)
+    monkeypatch.setattr(learning.subprocess, 'Popen', fake_graph)
+    result = {'task': 'stand', 'algorithm': 'redq', 'seed': 0}
+    learning.evaluate_run(result, tmp_path, 2, [])
+    assert 'learner:evaluate:=true' in commands[0] and 'learner:episodes:=2' in commands[0]
+    # The left-arena episode counts at its mean step reward over a full episode, as the threshold does.
+    assert result['evaluation'] == {'episodes': 2, 'after_training_episodes': 40, 'mean_return': pytest.approx(-0.0055),
+                                    'min_return': pytest.approx(-0.006), 'reaches_threshold': True,
+                                    'episode_ends': {'time_limit': 1, 'left_arena': 1}}
+    learning.evaluate_run(result, tmp_path, 2, [])
+    assert len(commands) == 1                  # made once, reused
+    row = [line for line in learning.results_markdown([{
+        **result, 'minutes_to_threshold': 5.9, 'threshold': -0.007, 'practice_minutes': 5.9,
+        'summary': {'warmup_episodes': 10, 'learned_episodes': 26, 'warmup_mean_return': -0.01,
+                    'learned_median_return': -0.008, 'learned_best_return': -0.006, 'last3_mean_return': -0.0066,
+                    'learned_saturation_median': 0.02, 'learned_saturation_max': 0.1,
+                    'episode_ends': {'time_limit': 36}}}]).splitlines() if line.startswith('| stand | redq | 0 | 40 |')]
+    assert row == ['| stand | redq | 0 | 40 | 2 | **−0.0055** | −0.006 | yes | time_limit 1, left_arena 1 |']
