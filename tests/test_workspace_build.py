@@ -22,7 +22,9 @@ def test_colcon_builds_every_package_from_a_clean_tree(tmp_path):
         assert (install / package / 'share' / package / 'package.xml').is_file(), package
     for package, executable in [('realant_bringup', 'aruco_pose'), ('sim_bridge', 'realant_sim'),
                                 ('graph_common', 'bringup'), ('graph_common', 'camera'),
-                                ('realant_bringup', 'calibrate_camera'), ('realant_bringup', 'make_boards')]:
+                                ('realant_bringup', 'calibrate_camera'), ('realant_bringup', 'make_boards'),
+                                ('graph_common', 'mcap_play'), ('graph_common', 'estop'), ('graph_common', 'topic'),
+                                ('graph_common', 'diagnostics_monitor')]:
         assert (install / package / 'lib' / package / executable).is_file(), f'{package}/{executable}'
 
 
