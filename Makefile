@@ -44,13 +44,16 @@ run: $(STAMP_BUILD)
 	  --param learner:episodes:=$(EPISODES) --param learner:seed:=$(SEED) \
 	  --param learner:run_dir:=runs/$(RUN_ID) --param episode_logger:run_id:=$(RUN_ID)
 
-# The trained policy of runs/$(RUN_ID), deterministically, without training (same TASK and ALGO as it was trained with).
+# The trained policy of runs/$(RUN_ID), deterministically, without training: the same TASK as it was trained
+# on; ALGO comes from its newest checkpoint unless given.
+EVAL_ALGO = $(if $(filter command line,$(origin ALGO)),$(ALGO),$(shell sed -n 's/.*"algorithm": "\([a-z0-9]*\)".*/\1/p' \
+  $$(ls -d runs/$(RUN_ID)/checkpoints/ckpt_* 2>/dev/null | tail -1)/counters.json 2>/dev/null))
 eval: $(STAMP_BUILD)
 	@test -n "$(filter command line,$(origin RUN_ID))" || { echo "error: name the run to evaluate: make eval RUN_ID=<run-id> TASK=... ALGO=..."; exit 1; }
 	@test -d runs/$(RUN_ID)/checkpoints || { echo "error: runs/$(RUN_ID) has no checkpoints to evaluate"; exit 1; }
 	$(WITH_ENV) ros2run graph_common bringup $(GRAPH) --log-dir runs/$(RUN_ID)/logs/$(STARTED)-eval \
-	  --param reward_monitor:task:=$(TASK) --param reward_monitor:algorithm:=$(ALGO) \
-	  --param reward_monitor:seed:=$(SEED) --param learner:algorithm:=$(ALGO) --param learner:evaluate:=true \
+	  --param reward_monitor:task:=$(TASK) --param reward_monitor:algorithm:=$(EVAL_ALGO) \
+	  --param reward_monitor:seed:=$(SEED) --param learner:algorithm:=$(EVAL_ALGO) --param learner:evaluate:=true \
 	  --param learner:episodes:=$(EVAL_EPISODES) --param learner:seed:=$(SEED) \
 	  --param learner:run_dir:=runs/$(RUN_ID) --param episode_logger:run_id:=$(RUN_ID)
 
