@@ -3,7 +3,9 @@
 #   docker build -f docker/Dockerfile -t realworld-rl .
 #   docker run --rm -it --shm-size=1g realworld-rl make run
 # --shm-size: Fast DDS carries camera frames through shared memory (16 MB segments per node).
-# For the real robot add --device /dev/video0 --device /dev/ttyACM0 and --network host.
+# For the real robot add --device /dev/video0 --device /dev/ttyACM0 and --network host, and keep the stop
+# at hand in a second terminal:
+#   docker exec -it <container> tools/with_env ros2run graph_common estop --ros-args -r __ns:=/realant
 FROM python:3.11-slim-bookworm
 
 RUN apt-get update \
