@@ -60,17 +60,44 @@ class ScriptedRobot:
         self.status_pub.publish(message.to_message(stamp))
 
 
-def start_learner(rclpy_context, node_processes, run_dir, *parameters, hyperparameters=''):
-    """A TD3 learner process (tiny networks, 2 episodes, 1 of them warm-up) and a scripted robot for it."""
-    proc = node_processes.start(
-        'rl_agents', 'learner', '-p', 'algorithm:=td3', '-p', 'episodes:=2', '-p', 'warmup_episodes:=1',
-        '-p', f'run_dir:={run_dir}', '-p', 'max_updates_per_episode:=5', '-p', 'diagnostics_period_s:=0.2',
-        '-p', f'hyperparameters:="{{hidden_sizes: [16, 16], batch_size: 2{hyperparameters}}}"', *parameters,
-        namespace='/realant')
+def scripted_robot(rclpy_context):
+    """The scripted monitor and perception, on a node and executor of their own."""
     node = rclpy.create_node('scripted_robot', context=rclpy_context)
     executor = SingleThreadedExecutor(context=rclpy_context)
     executor.add_node(node)
-    scripted = ScriptedRobot(node, executor)
+    return ScriptedRobot(node, executor)
+
+
+def save_trained_run(run_dir, episode, pending_updates=0, updates=0):
+    """What a TD3 learner (tiny networks) leaves after `episode` episodes: 6 transitions, `updates`
+    made, `pending_updates` still to make, in its checkpoint."""
+    from rl_agents import make_agent
+    from rl_agents.checkpoint import save_checkpoint
+    from rl_agents.replay_buffer import ReplayBuffer
+    agent = make_agent('td3', 29 * 4, 8, {'hidden_sizes': [16, 16], 'batch_size': 2})
+    buffer = ReplayBuffer((29 * 4,), 8, 200_000, seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(6):
+        buffer.add(rng.normal(size=29 * 4), rng.uniform(-1, 1, 8), -0.01, rng.normal(size=29 * 4), False)
+    if updates:
+        agent.update(buffer, updates)
+    save_checkpoint(run_dir, agent, buffer, {'episode': episode, 'env_steps': 6, 'pending_updates': pending_updates})
+
+
+def tiny_td3_learner(node_processes, run_dir, *parameters, hyperparameters=''):
+    """A TD3 learner process with tiny networks on `run_dir`."""
+    return node_processes.start(
+        'rl_agents', 'learner', '-p', 'algorithm:=td3', '-p', f'run_dir:={run_dir}',
+        '-p', f'hyperparameters:="{{hidden_sizes: [16, 16], batch_size: 2{hyperparameters}}}"', *parameters,
+        namespace='/realant')
+
+
+def start_learner(rclpy_context, node_processes, run_dir, *parameters, hyperparameters=''):
+    """A TD3 learner process (tiny networks, 2 episodes, 1 of them warm-up) and a scripted robot for it."""
+    proc = tiny_td3_learner(node_processes, run_dir, '-p', 'episodes:=2', '-p', 'warmup_episodes:=1',
+                            '-p', 'max_updates_per_episode:=5', '-p', 'diagnostics_period_s:=0.2', *parameters,
+                            hyperparameters=hyperparameters)
+    scripted = scripted_robot(rclpy_context)
     assert scripted.wait(lambda: scripted.requests and scripted.requests[-1] == 0, timeout=60), proc.log_path.read_text()
     return scripted, proc
 
@@ -163,20 +190,12 @@ def test_realant_joint_states_are_checked_before_they_make_an_observation():
 
 def test_a_run_stopped_while_training_makes_that_rounds_updates_when_it_resumes(
         rclpy_context, node_processes, tmp_path):
-    from rl_agents import make_agent
-    from rl_agents.checkpoint import save_checkpoint
     from rl_agents.learning_curve import append_episode
-    from rl_agents.replay_buffer import ReplayBuffer
     # What a learner stopped halfway through the training round after episode 0 leaves behind: the
     # checkpoint taken before the round (episode 1 next, 7 updates pending), and the records of
     # episode 0 and of an episode 1 written after that checkpoint (a crash before its own checkpoint).
     run_dir = tmp_path / 'run'
-    agent = make_agent('td3', 29 * 4, 8, {'hidden_sizes': [16, 16], 'batch_size': 2})
-    buffer = ReplayBuffer((29 * 4,), 8, 200_000, seed=0)
-    rng = np.random.default_rng(0)
-    for _ in range(6):
-        buffer.add(rng.normal(size=29 * 4), rng.uniform(-1, 1, 8), -0.01, rng.normal(size=29 * 4), False)
-    save_checkpoint(run_dir, agent, buffer, {'episode': 1, 'env_steps': 6, 'pending_updates': 7})
+    save_trained_run(run_dir, episode=1, pending_updates=7)
     for episode in (0, 1):
         append_episode(run_dir, {'episode': episode, 'return': -0.06, 'steps': 6, 'reason': 'time_limit',
                                  'terminated': False, 'warmup': episode == 0, 'env_steps': 6 * (episode + 1),
@@ -184,14 +203,8 @@ def test_a_run_stopped_while_training_makes_that_rounds_updates_when_it_resumes(
 
     scripted, proc = None, None
     try:
-        proc = node_processes.start(
-            'rl_agents', 'learner', '-p', 'algorithm:=td3', '-p', 'episodes:=3', '-p', 'warmup_episodes:=1',
-            '-p', f'run_dir:={run_dir}', '-p', 'hyperparameters:="{hidden_sizes: [16, 16], batch_size: 2}"',
-            namespace='/realant')
-        node = rclpy.create_node('scripted_robot', context=rclpy_context)
-        executor = SingleThreadedExecutor(context=rclpy_context)
-        executor.add_node(node)
-        scripted = ScriptedRobot(node, executor)
+        proc = tiny_td3_learner(node_processes, run_dir, '-p', 'episodes:=3', '-p', 'warmup_episodes:=1')
+        scripted = scripted_robot(rclpy_context)
         assert scripted.wait(lambda: scripted.requests and scripted.requests[-1] == 1, timeout=60), \
             proc.log_path.read_text()
         counters = json.loads((sorted((run_dir / 'checkpoints').glob('ckpt_*'))[-1] / 'counters.json').read_text())
@@ -236,37 +249,22 @@ def test_action_history_and_n_step_returns_shape_what_is_stored(rclpy_context, n
 
 
 def test_evaluation_runs_the_checkpoint_deterministically_and_changes_nothing(rclpy_context, node_processes, tmp_path):
-    from rl_agents import make_agent
-    from rl_agents.checkpoint import save_checkpoint
     from rl_agents.learning_curve import append_episode
-    from rl_agents.replay_buffer import ReplayBuffer
     run_dir = tmp_path / 'run'
     missing = node_processes.start('rl_agents', 'learner', '-p', 'evaluate:=true', '-p', f'run_dir:={run_dir}',
                                    namespace='/realant', name='learner_without_checkpoint')
     assert missing.wait(60) == 1 and 'evaluate: no checkpoint in' in missing.log_path.read_text()
 
     # A trained run: 2 episodes, 5 updates, its checkpoint and records.
-    agent = make_agent('td3', 29 * 4, 8, {'hidden_sizes': [16, 16], 'batch_size': 2})
-    buffer = ReplayBuffer((29 * 4,), 8, 200_000, seed=0)
-    rng = np.random.default_rng(0)
-    for _ in range(6):
-        buffer.add(rng.normal(size=29 * 4), rng.uniform(-1, 1, 8), -0.01, rng.normal(size=29 * 4), False)
-    agent.update(buffer, 5)
-    save_checkpoint(run_dir, agent, buffer, {'episode': 2, 'env_steps': 6, 'pending_updates': 0})
+    save_trained_run(run_dir, episode=2, updates=5)
     append_episode(run_dir, {'episode': 1, 'return': -0.06, 'steps': 6, 'reason': 'time_limit'})
     checkpoints = {p: p.stat().st_mtime_ns for p in (run_dir / 'checkpoints').rglob('*')}
     records = (run_dir / 'episodes.jsonl').read_text()
 
     scripted = None
     try:
-        proc = node_processes.start(
-            'rl_agents', 'learner', '-p', 'algorithm:=td3', '-p', 'evaluate:=true', '-p', 'episodes:=2',
-            '-p', f'run_dir:={run_dir}', '-p', 'hyperparameters:="{hidden_sizes: [16, 16], batch_size: 2}"',
-            namespace='/realant')
-        node = rclpy.create_node('scripted_robot', context=rclpy_context)
-        executor = SingleThreadedExecutor(context=rclpy_context)
-        executor.add_node(node)
-        scripted = ScriptedRobot(node, executor)
+        proc = tiny_td3_learner(node_processes, run_dir, '-p', 'evaluate:=true', '-p', 'episodes:=2')
+        scripted = scripted_robot(rclpy_context)
         first_commands = []
         for episode in (2, 3):      # numbered after the 2 training episodes
             assert scripted.wait(lambda: scripted.requests and scripted.requests[-1] == episode, timeout=60), \
