@@ -162,6 +162,7 @@ def run_once(switch: EstopSwitch, on: bool, wait_s: float) -> int:
 
 def run_interactive(switch: EstopSwitch, stream=None) -> int:
     """Single keys from `stream`: a terminal in cbreak mode (no Enter needed), or a pipe."""
+    import rclpy
     fd = (stream or sys.stdin).fileno()
     saved = None
     if os.isatty(fd):
@@ -180,7 +181,6 @@ def run_interactive(switch: EstopSwitch, stream=None) -> int:
                     break
                 if key in KEYS_ON or key in KEYS_OFF:
                     switch.set(key in KEYS_ON)
-            import rclpy
             rclpy.spin_once(switch.node, timeout_sec=0)
             state = switch.describe()
             if state != shown:                # print what changed: a key, a driver's report, a subscriber

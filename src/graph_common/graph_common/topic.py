@@ -16,8 +16,9 @@ the serialized bytes without decoding them, so it measures a camera stream, not 
 (an image's pixels) are cut to their first values in `echo`; `--full` prints everything. Topic
 names are resolved against the node's namespace (`--ros-args -r __ns:=/realant` makes `pose` mean
 `/realant/pose`). `pub` takes the message as YAML (a mapping of its fields; the rest keep their
-defaults) and publishes it at `--rate` (1 Hz) until Ctrl-C, `--times N`, or `--once`: once a
-subscriber has matched, then exit when it has acknowledged the message (exit code 1 if nobody listens).
+defaults) and publishes it at `--rate` (1 Hz) until Ctrl-C, `--times N` (after waiting up to `--wait`
+for a subscriber), or `--once`: once a subscriber has matched, then exit when it has acknowledged the
+message (exit code 1 if nobody listens).
 """
 import argparse
 import json
@@ -280,13 +281,13 @@ def _subscribable(node, args):
     from graph_common.msg_definitions import message_class
     from graph_common.qos_matching import adapted_qos
     name, type_name, offered = _discover(node, args.topic, args.wait)
-    return name, type_name, message_class(type_name), adapted_qos(offered)
+    return name, message_class(type_name), adapted_qos(offered)
 
 
 def measure_rate(node, args) -> int:
     import rclpy
     try:
-        name, _, msg_class, qos = _subscribable(node, args)
+        name, msg_class, qos = _subscribable(node, args)
     except (LookupError, ValueError, ImportError, AttributeError) as error:
         print(f'error: {error}', file=sys.stderr)
         return 1
@@ -306,7 +307,7 @@ def measure_rate(node, args) -> int:
 def echo(node, args) -> int:
     import rclpy
     try:
-        name, _, msg_class, qos = _subscribable(node, args)
+        name, msg_class, qos = _subscribable(node, args)
         field_of(msg_class(), args.field)                # a wrong --field fails before anything arrives
     except (LookupError, ValueError, ImportError, AttributeError) as error:
         print(f'error: {error}', file=sys.stderr)
@@ -366,6 +367,10 @@ def publish(node, args) -> int:
             return 1
         print(f'published once on {publisher.topic_name}')
         return 0
+    if args.times:      # a counted burst waits for a subscriber first, as `ros2 topic pub --times` does
+        deadline = time.monotonic() + args.wait
+        while publisher.get_subscription_count() == 0 and time.monotonic() < deadline:
+            rclpy.spin_once(node, timeout_sec=0.05)
     sent, next_time = 0, time.monotonic()
     while not args.times or sent < args.times:
         publisher.publish(message)
