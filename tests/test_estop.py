@@ -126,7 +126,7 @@ def test_estop_reaches_the_servo_driver_once_and_from_the_keyboard(tmp_path, nod
         assert any('the stop stays on' in line for line in keyboard.lines)
 
 
-def test_a_driver_follows_the_newest_of_several_publishers_and_can_start_stopped(
+def test_a_late_driver_with_several_publishers_never_misses_a_stop_and_can_start_stopped(
         rclpy_context, tmp_path, node_processes, probe):
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     operator_b = rclpy.create_node('operator_b', context=rclpy_context)
@@ -134,17 +134,22 @@ def test_a_driver_follows_the_newest_of_several_publishers_and_can_start_stopped
     operator_a = rclpy.create_node('operator_a', context=rclpy_context)
     stop = operator_a.create_publisher(Bool, 'estop', latched)
     # Operator A stopped, then operator B released. A driver that starts after both receives both
-    # latched values, in no particular order, and must follow the newer: released. (Here they tend to
-    # arrive in the order they were sent; the rule itself is tested below with the order reversed.)
+    # latched values, in no particular order: B's release last, it is released; A's stop last, the stop
+    # counts (a stop always does) and holds until a release newer than B's. Either way a new release
+    # from B frees it and A's next stop stops it. (The rule itself, with the orders, is tested below.)
     stop.publish(Bool(data=True))
     time.sleep(0.05)
     release.publish(Bool(data=False))
     with RealAntFirmwareFake(tmp_path / 'ttyACM_realant') as fake:
         driver = start_driver(node_processes, 'firmware', fake.port, '-p', 'estop_at_start:=true')
         probe.wait_for_driver()
+        # Both latched values delivered (a stop arriving after the new release would count, too).
+        assert probe.spin_until(lambda: stop.get_subscription_count() and release.get_subscription_count(), 10.0)
+        probe.spin_for(1.0)
+        release.publish(Bool(data=False))                          # B again, newest now
         assert fake.wait_for(lambda: ATTACH in fake.received_lines, 10.0), fake.received_lines
         probe.wait_status('servo bus', lambda level, message, values: values['estop'] == 'false')
-        stop.publish(Bool(data=True))                              # A again, newest now
+        stop.publish(Bool(data=True))                              # A again
         assert fake.wait_for(lambda: DETACH in fake.received_lines, 10.0)
         stop_process(driver)
 
@@ -206,8 +211,9 @@ def select_ready(fd, timeout=0.1):
     return bool(select.select([fd], [], [], timeout)[0])
 
 
-def test_the_newest_estop_by_source_time_wins_whatever_the_arrival_order(tmp_path, ros_domain):
-    """servo_driver's rule, in-process: values given with their source times, the older one last."""
+def test_a_stop_always_counts_and_only_a_newer_release_ends_it(tmp_path, ros_domain):
+    """servo_driver's rule, in-process: values given with their source times, in arrival orders that
+    several publishers' latched values (or clocks apart) produce."""
     from rclpy.context import Context
 
     from realant_bringup.servo_driver_node import ServoDriver
@@ -219,9 +225,14 @@ def test_the_newest_estop_by_source_time_wins_whatever_the_arrival_order(tmp_pat
             driver = ServoDriver(context=context)
             try:
                 driver.on_estop(Bool(data=False), {'source_timestamp': 2_000})    # B released at t = 2
-                driver.on_estop(Bool(data=True), {'source_timestamp': 1_000})     # A stopped at t = 1
                 assert driver.estop is False
-                driver.on_estop(Bool(data=True), {'source_timestamp': 3_000})     # A stops again at t = 3
+                driver.on_estop(Bool(data=True), {'source_timestamp': 1_000})     # A's stop of t = 1, late
+                assert driver.estop is True                                        # a stop always counts
+                driver.on_estop(Bool(data=False), {'source_timestamp': 1_500})    # a release older than B's
+                assert driver.estop is True                                        # cannot end it
+                driver.on_estop(Bool(data=False), {'source_timestamp': 2_500})    # released after all of them
+                assert driver.estop is False
+                driver.on_estop(Bool(data=True), {'source_timestamp': 2_400})     # a stop from a clock behind
                 assert driver.estop is True
             finally:
                 driver.destroy_node()

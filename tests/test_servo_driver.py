@@ -210,6 +210,49 @@ def test_firmware_faults_watchdog_and_reconnect(tmp_path, node_processes, probe)
         assert 'Traceback' not in log_of(driver)
 
 
+def test_firmware_estop_tap_and_torque_back_on_only_at_a_good_reading(tmp_path, node_processes, probe):
+    """A stop shorter than one I/O step still switches torque off; torque comes back on only at a reading
+    the board did not report bad afterwards (it sends the goal in place of a position it failed to read)."""
+    with RealAntFirmwareFake(tmp_path / 'ttyACM_realant') as fake:
+        driver = start_driver(node_processes, 'firmware', fake.port)
+        probe.wait_for_driver()
+        assert fake.wait_for(lambda: b'attach_servos\n' in fake.received_lines, 3.0)
+
+        # A tap: stop and release back to back. Torque goes off, then on again where the robot is.
+        received = len(fake.received_lines)
+        probe.estop.publish(Bool(data=True))
+        probe.estop.publish(Bool(data=False))
+        assert fake.wait_for(lambda: b'attach_servos\n' in fake.received_lines[received:], 3.0)
+        after = fake.received_lines[received:]
+        assert after[0] == b'detach_servos\n', after
+        assert after[1:3] == [firmware_line([512] * 8), b'attach_servos\n'], after
+
+        # Stopped; while its position reads fail, the limp robot's hip_1 is pushed (from 512 to 572).
+        probe.estop.publish(Bool(data=True))
+        assert fake.wait_for(lambda: fake.received_lines[-1] == b'detach_servos\n', 3.0)
+        fake.failed_reads_mask = 0x01                      # servo id 1: hip_1
+        fake.drift_units_per_line = [2, 0, 0, 0, 0, 0, 0, 0]
+        assert fake.wait_for(lambda: fake.present[0] >= 572, 3.0)
+        fake.drift_units_per_line = None
+        received = len(fake.received_lines)
+        probe.estop.publish(Bool(data=False))
+        _, message, _ = probe.wait_status('servo bus', lambda level, message, values: level == DiagnosticStatus.WARN
+                                          and 'good servo reading' in message)
+        assert 'failed read' in message
+        probe.spin_for(0.5)
+        assert fake.received_lines[received:] == [], 'torque came on at a reading the board called bad'
+        _, _, values = probe.wait_status('servo bus', lambda *s: True)
+        assert int(values['readings reported bad']) >= 10
+
+        # Its reads work again: torque on at where hip_1 really is, not at the goal it was given before.
+        fake.failed_reads_mask = 0
+        assert fake.wait_for(lambda: b'attach_servos\n' in fake.received_lines[received:], 3.0)
+        here = [int(round(p)) for p in fake.present]
+        assert here[0] >= 572
+        assert fake.received_lines[received:received + 2] == [firmware_line(here), b'attach_servos\n']
+        assert driver.poll() is None
+
+
 # ----------------------------------------------------------------------------------------- dynamixel back-end
 def test_dynamixel_commands_are_sync_writes_of_the_right_units(tmp_path, node_processes, probe):
     start = [631, 512, 512, 512, 512, 560, 512, 512]
@@ -343,3 +386,34 @@ def test_dynamixel_error_bits_silence_and_unplug(tmp_path, node_processes, probe
         assert driver.returncode == 0
         torque_off = sync_write_packet(ADDR_TORQUE_ENABLE, 1, [0] * 8)
         assert fake.wait_for(lambda: fake.instructions(SYNC_WRITE)[-1] == torque_off, 2.0)
+
+
+def test_dynamixel_torque_back_on_only_with_every_servo_read_afresh(tmp_path, node_processes, probe):
+    """A servo that stops answering leaves no fresh reading: torque stays off (the broadcast writes would
+    still reach the other seven) until every servo answers, then comes on where each one is."""
+    with DynamixelAX12Fake(tmp_path / 'ttyUSB_u2d2') as fake:
+        driver = start_driver(node_processes, 'dynamixel', fake.port)
+        probe.wait_for_driver()
+        torque_on = sync_write_packet(ADDR_TORQUE_ENABLE, 1, [1] * 8)
+        torque_off = sync_write_packet(ADDR_TORQUE_ENABLE, 1, [0] * 8)
+        assert fake.wait_for(lambda: torque_on in fake.instructions(SYNC_WRITE), 3.0)
+        probe.estop.publish(Bool(data=True))
+        assert fake.wait_for(lambda: torque_off in fake.instructions(SYNC_WRITE), 3.0)
+
+        # ankle_4's cable works loose, and the limp robot's hip_1 is moved by hand (512 -> 600).
+        fake.unanswering = {8}
+        probe.spin_for(0.3)
+        fake.hold(1, position=600)
+        writes = len(fake.instructions(SYNC_WRITE))
+        probe.estop.publish(Bool(data=False))
+        _, message, _ = probe.wait_status('servo bus', level_is(DiagnosticStatus.ERROR))
+        assert 'no feedback' in message
+        probe.spin_for(0.5)
+        assert fake.instructions(SYNC_WRITE)[writes:] == [], 'torque came on at an old reading'
+
+        # ankle_4 answers again: goals at the present positions, then torque on.
+        fake.unanswering = set()
+        assert fake.wait_for(lambda: torque_on in fake.instructions(SYNC_WRITE)[writes:], 5.0)
+        assert fake.instructions(SYNC_WRITE)[writes:writes + 2] == [
+            sync_write_packet(ADDR_GOAL, 2, [600] + [512] * 7), torque_on]
+        assert driver.poll() is None

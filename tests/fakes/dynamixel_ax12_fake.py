@@ -24,7 +24,8 @@ registers and stops the motion model for that servo; `corrupt_replies = n`
 spoils the next n status packets (wrong checksum, a stray byte);
 `truncate_replies = n` sends only the first half of the next n (cut in half,
 as when bytes are lost on the wire); `silent`
-makes the whole bus stop answering; unplug()/replug() (pty_device).
+makes the whole bus stop answering, `unanswering` (a set of ids) only those
+servos (their broadcast writes still land); unplug()/replug() (pty_device).
 `packets` keeps every framed instruction packet received.
 """
 import time
@@ -100,6 +101,7 @@ class DynamixelAX12Fake(PseudoSerialDevice):
         self.errors = {servo_id: 0 for servo_id in ids}
         self.held = set()
         self.silent = False
+        self.unanswering = set()        # ids that never reply (a loose cable to one servo); writes still land
         self.corrupt_replies = 0
         self.truncate_replies = 0
         self.packets = []
@@ -214,6 +216,8 @@ class DynamixelAX12Fake(PseudoSerialDevice):
         return 0
 
     def _reply(self, servo_id, error, params=b'', always=False, read=False):
+        if servo_id in self.unanswering:
+            return
         level = self.tables[servo_id][ADDR_STATUS_RETURN_LEVEL]
         if always or level >= 2 or (read and level >= 1):
             packet = status_packet(servo_id, error | self.errors[servo_id], params)

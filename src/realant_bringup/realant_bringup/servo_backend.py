@@ -84,6 +84,7 @@ class BackendCounters:
     parse_errors: int = 0          # lines or packets that could not be understood, skipped
     serial_errors: int = 0         # failed reads/writes and unanswered requests
     device_messages: int = 0       # error reports from the device itself (firmware '- Failed ...' lines)
+    bad_readings: int = 0          # readings the device said afterwards were partly made up (failed reads)
     servo_failures: dict = field(default_factory=dict)   # servo id -> failed reads of that servo
     last_problem: str = ''
 
@@ -117,8 +118,9 @@ class ServoBackend(abc.ABC):
         """The next complete reading, or None if none came (device silent); BackendError if the port failed."""
 
     @abc.abstractmethod
-    def set_torque(self, enabled: bool):
-        """Switch all servos' torque on or off; raise BackendError if the port failed."""
+    def set_torque(self, enabled: bool) -> bool:
+        """Switch all servos' torque on or off: True once sent, False if the bus refused it (the
+        caller tries again); raise BackendError if the port failed."""
 
     @abc.abstractmethod
     def close(self):

@@ -13,10 +13,13 @@ monitor and logger cannot tell the robot from its stand-in:
 - subscribes `estop` (std_msgs/Bool, transient local): while true the servos'
   torque is off and commands are ignored; when released, torque comes back
   holding the position the robot is in. With several publishers (two
-  operators' tools, a supervisor), the newest value by its source time
-  counts: a driver that starts late receives every publisher's latched value
-  in no particular order. `estop_at_start` makes a (re)started driver keep
-  torque off until someone publishes false;
+  operators' tools, a supervisor) a stop always counts, and a release only if
+  its source time is newer than every value accepted before: a driver that
+  starts late receives each publisher's latched value in no particular order,
+  and a stale release, or one from a clock that runs behind, must not cancel
+  a stop (the worst case is a stop that needs one more release). A stop
+  shorter than one I/O step still switches torque off. `estop_at_start` makes
+  a (re)started driver keep torque off until someone publishes false;
 - subscribes `servo_mode` (std_msgs/String, reliable), from the operator
   (`topic pub servo_mode std_msgs/msg/String "data: reset" --once --ros-args -r __ns:=/realant`)
   or a supervisor:
@@ -46,7 +49,12 @@ Safety, in the order a command meets it:
    the goal they have (a far target is no longer pursued);
 5. when torque comes on (start, 'attach', estop released, reconnect) the
    goal is first set to the present position, so the servos do not jump to a
-   stale goal; at start, not before `estop_grace_s` (1 s) has passed or an
+   stale goal. That position must come from a fresh reading of every servo
+   (younger than `feedback_timeout_s`) that the device did not report bad
+   afterwards (the firmware reports a failed read after the meas line that
+   holds a goal in its place); until there is one, torque stays off (WARN or
+   ERROR in /diagnostics), since goals reach every servo on the bus even when
+   one of them no longer answers. At start, not before `estop_grace_s` (1 s) has passed or an
    estop value has arrived, so that a stop held elsewhere is obeyed from the
    first moment (as long as discovery takes less than that; `estop_at_start`
    waits for a release, however long).
@@ -235,7 +243,9 @@ class ServoDriver(Node):
         self.lock = threading.Lock()
         self.torque_wanted = bool(get('attach_on_start'))
         self.estop = bool(get('estop_at_start'))
-        self.estop_source_ns = -1       # source time of the estop value in force (-1: none received)
+        self.estop_source_ns = -1       # newest source time of an estop value accepted (-1: none received)
+        self.estop_seen = False         # a stop arrived that the I/O thread has not acted on yet (a short tap)
+        self.torque_waiting = ''        # why torque that should be on is not on yet ('' = it is, or is not wanted)
         self.estop_grace_until = time.monotonic() + max(0.0, get('estop_grace_s'))
         self.target = None              # rad, clamped; None until torque is on
         self.new_command = False        # a command arrived that the I/O thread has not written yet
@@ -249,6 +259,11 @@ class ServoDriver(Node):
         self.last_error = ''
         self.last_feedback_time = None
         self.latest = None              # (ServoFeedback, position rad) of the last reading
+        self.latest_bad_readings = 0    # the back-end's bad_readings count when `latest` was read
+        # The reading torque comes back on at: the one before `latest`, once no report that it was bad
+        # followed it (the firmware reports a failed read after the meas line it spoiled), with the
+        # monotonic time it arrived; None until there is one.
+        self.confirmed = None
         # --- I/O thread only ---
         self.torque_applied = None      # what the servos were last told; None: unknown (just connected)
         self.previous_reading = None    # (device or host time s, position rad) for velocity differences
@@ -325,17 +340,25 @@ class ServoDriver(Node):
         return ''
 
     def on_estop(self, msg: Bool, info):
+        # A stop always counts, whenever it was sent and in whatever order the latched values of several
+        # publishers arrive. A release counts only if it was sent after every value accepted so far, so a
+        # stale release (a late-joining driver gets each publisher's latched value in no particular
+        # order) or one from a publisher whose clock runs behind cannot cancel a stop.
         source_ns = info['source_timestamp']
+        stop = bool(msg.data)
         with self.lock:
-            if source_ns < self.estop_source_ns:
-                self.get_logger().warning(f'estop {str(msg.data).lower()} from another publisher ignored: its '
-                                          f'source time is older than the value in force (clocks apart?)')
+            if not stop and source_ns < self.estop_source_ns:
+                self.get_logger().warning('estop release ignored: it was sent before a value already in force '
+                                          '(an older latched value, or the publishers\' clocks apart); the '
+                                          'stop holds until a newer release')
                 return
-            self.estop_source_ns = source_ns
-            changed = self.estop != msg.data
-            self.estop = bool(msg.data)
+            self.estop_source_ns = max(self.estop_source_ns, source_ns)
+            changed = self.estop != stop
+            self.estop = stop
+            if stop:
+                self.estop_seen = True
         if changed:
-            if msg.data:
+            if stop:
                 self.get_logger().warning('estop: switching servo torque off, ignoring commands')
             else:
                 self.get_logger().info('estop released: torque back on, holding the present position')
@@ -377,6 +400,11 @@ class ServoDriver(Node):
                 except BackendError as error:
                     self._lost(str(error), attempt)
                     continue
+                except Exception as error:   # a bug must not end the thread: report and try again
+                    self.get_logger().error(f'connecting failed unexpectedly: {error!r}')
+                    self.backend.close()
+                    self._lost(repr(error), attempt)
+                    continue
                 self._connected(attempt)
                 attempt = 0
             try:
@@ -399,6 +427,7 @@ class ServoDriver(Node):
             self.connected, self.lost_since = True, None
             self.last_feedback_time = time.monotonic()   # the silence timer starts now
             self.latest = None
+            self.confirmed = None
             self.target = None
         self.torque_applied = None
         self.previous_reading = None
@@ -503,37 +532,55 @@ class ServoDriver(Node):
             silent_for = time.monotonic() - self.last_feedback_time
             self.counts['feedback'] += 1
             self.window['feedback'] += 1
+            bad_readings = self.backend.counters.bad_readings
+            if self.latest is not None and bad_readings == self.latest_bad_readings:
+                self.confirmed = (self.latest[1], self.last_feedback_time)
             self.last_feedback_time = time.monotonic()
             self.latest = (feedback, position)
+            self.latest_bad_readings = bad_readings
         if self.silence_reported:
             self.silence_reported = False
             self.get_logger().info(f"feedback from '{self.backend.port}' is back after {silent_for:.2f} s")
 
     def apply_torque(self):
         with self.lock:
+            # A stop that came and went between two I/O steps still switches torque off once.
+            stop_seen, self.estop_seen = self.estop_seen, False
             want = self.torque_wanted and not self.estop
             # Switching torque on waits out the estop grace (a held stop may still be on its way);
             # switching it off never waits.
             if want and self._estop_pending():
                 return
-            latest = self.latest
+            confirmed = self.confirmed
+        if stop_seen and self.torque_applied is not False:
+            want = False
         if want == self.torque_applied:
             return
         if not want:
-            self.backend.set_torque(False)
-            self.torque_applied = False
             self.ramp.goal = None
             with self.lock:
                 self.target = None
+            if self.backend.set_torque(False) is not False:   # False: not sent; the next step tries again
+                self.torque_applied = False
             return
-        if latest is None:
-            return   # torque on needs the present position first
+        # Torque on needs where the joints are now: a reading confirmed good and fresh. The goals set
+        # before torque went off are old; a limp robot may have sagged or been moved since.
+        if confirmed is None or time.monotonic() - confirmed[1] > self.feedback_timeout:
+            reason = ('the device reported its last reading bad (failed read)'
+                      if confirmed is not None or self.backend.counters.bad_readings else 'no fresh reading yet')
+            with self.lock:
+                self.torque_waiting = reason
+            self.get_logger().warning(f'torque stays off until a good, fresh servo reading: {reason}',
+                                      throttle_duration_sec=5.0)
+            return
         # Goal := where the joints are, then torque on: the servos hold still instead of jumping.
-        self.ramp.start_at(latest[1])
+        self.ramp.start_at(confirmed[0])
         self.backend.write_goals(self.calibration.to_units(self.ramp.goal))
-        self.backend.set_torque(True)
+        if self.backend.set_torque(True) is False:
+            return   # not sent: the next step tries again
         self.torque_applied = True
         with self.lock:
+            self.torque_waiting = ''
             self.target = self.ramp.goal.copy()
             self.new_command = False
             self.last_command_time = None
@@ -583,6 +630,7 @@ class ServoDriver(Node):
             silent_for = now - self.last_feedback_time if self.last_feedback_time is not None else None
             estop, torque_wanted, holding = self.estop, self.torque_wanted, self.holding
             estop_pending = self._estop_pending()
+            torque_waiting = self.torque_waiting if torque_wanted and not estop else ''
             pose = self.moving_to_pose
             counts = dict(self.counts)
             latest = self.latest
@@ -602,6 +650,8 @@ class ServoDriver(Node):
         elif estop_pending:
             bus.level = DiagnosticStatus.WARN
             bus.message = 'starting: torque off until a held estop could have arrived (estop_grace_s)'
+        elif torque_waiting:
+            bus.level, bus.message = DiagnosticStatus.WARN, f'torque off until a good servo reading: {torque_waiting}'
         elif rate < 0.7 * expected_rate:
             bus.level = DiagnosticStatus.WARN
             bus.message = f'feedback rate {rate:.1f} Hz is below the expected {expected_rate:.0f} Hz'
@@ -626,6 +676,7 @@ class ServoDriver(Node):
             'parse errors': str(counters.parse_errors),
             'serial errors': str(counters.serial_errors),
             'device error reports': str(counters.device_messages),
+            'readings reported bad': str(counters.bad_readings),
             'reconnects': str(counts['reconnects']),
             'commands received': str(counts['commands']),
             'commands rejected': str(counts['rejected']),

@@ -78,6 +78,11 @@ class DynamixelBackend(ServoBackend):
                 raise BackendError(f"dynamixel-sdk refuses baud rate {self.baudrate} for '{self.port}' "
                                    f'(use one of the standard rates, e.g. 1000000)')
         except (serial.SerialException, OSError, ValueError, termios.error) as error:
+            if port_handler.ser is not None:   # opened, then failed (e.g. its input flush): release it
+                try:
+                    port_handler.closePort()
+                except (serial.SerialException, OSError, termios.error):
+                    pass
             raise BackendError(f"cannot open Dynamixel adapter port '{self.port}': {error}") from error
         self.port_handler = port_handler
         self._bus_silent = False
@@ -126,12 +131,14 @@ class DynamixelBackend(ServoBackend):
             self.counters.serial_errors += 1
             self._problem('write', f'SYNC_WRITE to address {address} on {self.port} failed: '
                           f'{self.packet_handler.getTxRxResult(result)}')
+            return False
+        return True
 
     def write_goals(self, goal_units):
         self._sync_write(ADDR_GOAL_POSITION, 2, np.clip(np.asarray(goal_units, dtype=np.int64), 0, 1023))
 
-    def set_torque(self, enabled: bool):
-        self._sync_write(ADDR_TORQUE_ENABLE, 1, [1 if enabled else 0] * len(self.servo_ids))
+    def set_torque(self, enabled: bool) -> bool:
+        return self._sync_write(ADDR_TORQUE_ENABLE, 1, [1 if enabled else 0] * len(self.servo_ids))
 
     def read_feedback(self, timeout_s: float = 0.0) -> Optional[ServoFeedback]:
         """Poll every servo now (timeout_s is unused: the SDK has its own per-packet timeout)."""

@@ -90,8 +90,9 @@ class FirmwareBackend(ServoBackend):
     def write_goals(self, goal_units):
         self._write(format_goal_line(self.servo_ids, goal_units))
 
-    def set_torque(self, enabled: bool):
+    def set_torque(self, enabled: bool) -> bool:
         self._write(b'attach_servos\n' if enabled else b'detach_servos\n')
+        return True
 
     def _write(self, line: bytes):
         if self.serial is None:
@@ -148,6 +149,7 @@ class FirmwareBackend(ServoBackend):
             self.counters.device_messages += 1
             match = _FAILED_MASK.search(line)
             if match and 'position' in line:
+                self.counters.bad_readings += 1   # the meas line before this one holds goals in places
                 mask = int(match.group(1), 16)
                 for column in range(NUM_SERVOS):
                     if mask & (1 << column):

@@ -21,8 +21,11 @@ kinematic servo model with fault injection.
 
 Fault injection, for tests: `send_raw()` injects bytes, `cut_next_line()`
 sends only the first half of the next meas line (no line end, as when
-bytes are lost), `silent` stops all output and input handling, and
-unplug()/replug() (pty_device). Each complete line the driver sends goes to
+bytes are lost), `silent` stops all output and input handling,
+`failed_reads_mask` makes the servos in it fail their position reads as the
+firmware reports them (the goal in place of the present position, then a
+'- Failed to get present position 0x<mask>' line), and unplug()/replug()
+(pty_device). Each complete line the driver sends goes to
 `on_line` (the tests' fake keeps them all; the simulator only counts them).
 """
 import time
@@ -63,6 +66,7 @@ class RealAntFirmware(PseudoSerialDevice):
         self.torque = False
         self.temperatures = np.array(temperatures if temperatures is not None else [35] * NUM_SERVOS, dtype=np.int64)
         self.silent = False
+        self.failed_reads_mask = 0      # bit i set: servo id i + 1 fails its position reads
         self.lines_received = 0         # complete lines from the driver, across replugs
         self.sent_meas = 0
         self._input = bytearray()
@@ -145,9 +149,12 @@ class RealAntFirmware(PseudoSerialDevice):
         self._slot = slot + 1
         if self.silent:
             return
-        values = ([int(round(p)) for p in present] + [int(s) for s in self.setpoints] + [0] * FOOT_FIELDS
-                  + [int(t) for t in self.temperatures])
+        failed = [bool(self.failed_reads_mask & (1 << i)) for i in range(NUM_SERVOS)]
+        present = [int(s) if f else int(round(p)) for p, s, f in zip(present, self.setpoints, failed)]
+        values = present + [int(s) for s in self.setpoints] + [0] * FOOT_FIELDS + [int(t) for t in self.temperatures]
         line = b'meas %d\t' % millis + b''.join(b'%d\t' % v for v in values) + b'\r\n'
+        if any(failed):
+            line += b'- Failed to get present position 0x%X\r\n' % self.failed_reads_mask
         if self._cut_next:
             self._cut_next = False
             line = line[:len(line) // 2]
