@@ -57,6 +57,29 @@ def level_is(*levels):
     return lambda level, message, values: level in levels
 
 
+def test_the_calibration_file_is_checked_joint_by_joint(tmp_path):
+    from realant_bringup.servo_driver_node import ConfigError, load_calibration
+    default = load_calibration(ROOT / 'src/realant_bringup/config/servo_calibration.yaml')
+    assert default.servo_ids == tuple(CALIBRATION[j]['id'] for j in JOINTS)
+    # RealAnt's wiring: ids 1-8, odd ids the hips, even ids the ankles.
+    assert [default.servo_ids[i] % 2 for i in range(8)] == [1, 0] * 4
+
+    def problem(joint, **changes):
+        servos = {j: dict(CALIBRATION[j]) for j in JOINTS}
+        servos[joint].update(changes)
+        path = tmp_path / 'calibration.yaml'
+        path.write_text(yaml.safe_dump({'servos': servos}))
+        with pytest.raises(ConfigError) as error:
+            load_calibration(path)
+        return str(error.value)
+    assert 'joint hip_2: id True' in problem('hip_2', id=True)
+    assert 'joint hip_2: id 254' in problem('hip_2', id=254)          # the broadcast id
+    assert 'joint ankle_1: sign must be 1 or -1' in problem('ankle_1', sign=True)
+    assert 'joint ankle_1: sign must be 1 or -1' in problem('ankle_1', sign=2)
+    assert 'joint hip_4: angle_at_512_deg is not finite' in problem('hip_4', angle_at_512_deg=float('nan'))
+    assert 'servo ids repeat' in problem('ankle_4', id=CALIBRATION['hip_1']['id'])
+
+
 # ----------------------------------------------------------------------------------------- firmware back-end
 def test_firmware_commands_reach_the_board_as_units_within_limits(tmp_path, node_processes, probe):
     start = [631, 512, 512, 512, 512, 560, 512, 512]   # hip_1 near its +40° limit, ankle_3 at 560

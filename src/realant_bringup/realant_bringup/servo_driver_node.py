@@ -154,9 +154,10 @@ def load_calibration(path) -> ServoCalibration:
         except (TypeError, KeyError, ValueError) as error:
             raise ConfigError(f'servo calibration {path}, joint {name}: needs id, sign and a number '
                               f'angle_at_512_deg ({error!r})') from error
-        if not isinstance(servo_id, int) or not 0 <= servo_id <= 253:
+        # (bool is an int in Python: `id: true` would be servo 1, `sign: true` +1; YAML typos, refused.)
+        if isinstance(servo_id, bool) or not isinstance(servo_id, int) or not 0 <= servo_id <= 253:
             raise ConfigError(f'servo calibration {path}, joint {name}: id {servo_id!r} is not a Dynamixel id 0-253')
-        if sign not in (1, -1):
+        if isinstance(sign, bool) or sign not in (1, -1):
             raise ConfigError(f'servo calibration {path}, joint {name}: sign must be 1 or -1, not {sign!r}')
         if not math.isfinite(angle):
             raise ConfigError(f'servo calibration {path}, joint {name}: angle_at_512_deg is not finite')
