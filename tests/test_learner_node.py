@@ -248,6 +248,61 @@ def test_action_history_and_n_step_returns_shape_what_is_stored(rclpy_context, n
     scripted.node.destroy_node()
 
 
+def test_no_transition_spans_a_skipped_step_a_restarted_monitor_or_an_episode_joined_part_way(
+        rclpy_context, node_processes, tmp_path):
+    scripted, proc = start_learner(rclpy_context, node_processes, tmp_path / 'run', '-p', 'action_history:=2',
+                                   hyperparameters=', n_step: 2')
+    requests = len(scripted.requests)
+    # A restarted learner finds the monitor in the middle of its episode: it does not act, and when that
+    # ends it asks for the same episode again, to see it whole.
+    for k in (3, 4):
+        scripted.step(0, k, scripted.observe())
+    scripted.step(0, 5, scripted.observe(), truncated=True, reason='time_limit')
+    assert scripted.wait(lambda: len(scripted.requests) > requests, timeout=10), proc.log_path.read_text()
+    assert scripted.requests[-1] == 0 and scripted.commands == []
+    assert 'joined episode 0 at step 3' in proc.log_path.read_text()
+
+    # Episode 0 from its start, with step 3 never observed: the command of step 2 stands for two periods.
+    for k in range(3):
+        scripted.step(0, k, scripted.observe())
+        assert scripted.wait(lambda: len(scripted.commands) == k + 1, timeout=5), f'no command for step {k}'
+    scripted.time += 0.05
+    scripted.step(0, 3, rclpy.time.Time(seconds=scripted.time).to_msg())    # nothing observed at its stamp
+    scripted.wait(lambda: False, timeout=0.5)
+    for k in (4, 5):
+        scripted.step(0, k, scripted.observe())
+        assert scripted.wait(lambda: len(scripted.commands) == k, timeout=5), f'no command for step {k}'
+    scripted.step(0, 6, scripted.observe(), truncated=True, reason='time_limit')
+    assert scripted.wait(lambda: scripted.requests[-1] == 1, timeout=30), proc.log_path.read_text()
+
+    # Episode 1: the monitor restarts after step 2 and runs the episode again from step 0.
+    for i, k in enumerate((0, 1, 2, 0, 1)):
+        scripted.step(1, k, scripted.observe())
+        assert scripted.wait(lambda: len(scripted.commands) == 5 + i + 1, timeout=5), f'no command for step {k}'
+    commands_before = len(scripted.commands)
+    scripted.step(1, 2, scripted.observe(), truncated=True, reason='time_limit')
+    proc.wait(timeout=60)
+    assert proc.returncode == 0, proc.log_path.read_text()
+    assert 'episode 1 started again at step 0' in proc.log_path.read_text()
+
+    with np.load(sorted((tmp_path / 'run' / 'checkpoints').glob('ckpt_*'))[-1] / 'replay_buffer.npz') as saved:
+        obs, steps = saved['obs'], saved['steps']
+    lower, upper = robot_spec.JOINT_LOWER, robot_spec.JOINT_UPPER
+    commanded = (np.array(scripted.commands) - (lower + upper) / 2) / ((upper - lower) / 2)
+    # Episode 0: 0->2 and 1->2 closed where step 3 went unobserved, then 4->6 and 5->6; none across step 3.
+    # Episode 1: the same around the restart. (Two-step returns; each cut leaves one-step ones.)
+    assert list(steps) == [2, 1, 2, 1, 2, 1, 2, 1], steps
+    # Step 4's observation says the command of step 2 was the last two commands in force.
+    assert obs[2, -16:-8] == pytest.approx(commanded[2], abs=1e-5)
+    assert obs[2, -8:] == pytest.approx(commanded[2], abs=1e-5)
+    # After the monitor's restart the episode's action history starts empty again.
+    assert obs[6, -16:] == pytest.approx(np.zeros(16))
+    records = [json.loads(line) for line in (tmp_path / 'run' / 'episodes.jsonl').read_text().splitlines()]
+    assert [(r['episode'], r['steps']) for r in records] == [(0, 4), (1, 2)]
+    assert commands_before == len(scripted.commands)
+    scripted.node.destroy_node()
+
+
 def test_evaluation_runs_the_checkpoint_deterministically_and_changes_nothing(rclpy_context, node_processes, tmp_path):
     from rl_agents.learning_curve import append_episode
     run_dir = tmp_path / 'run'

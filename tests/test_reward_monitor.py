@@ -42,17 +42,22 @@ class FakePerception:
     def request(self, episode):
         self.request_pub.publish(Int64(data=episode))
 
-    def frame(self, z=0.10, roll=0.0, vx=0.0, x=0.3):
-        stamp = self.node.get_clock().now().to_msg()
+    def frame(self, z=0.10, roll=0.0, vx=0.0, x=0.3, quaternion=None, stamp=None, twist_first=False):
+        stamp = stamp or self.node.get_clock().now().to_msg()
         pose = PoseStamped()
         pose.header.stamp, pose.header.frame_id = stamp, 'arena'
         pose.pose.position.x, pose.pose.position.z = x, z
         pose.pose.orientation.x, pose.pose.orientation.w = math.sin(roll / 2), math.cos(roll / 2)
+        if quaternion is not None:
+            o = pose.pose.orientation
+            o.x, o.y, o.z, o.w = quaternion
         twist = TwistStamped()
         twist.header = pose.header
         twist.twist.linear.x = vx
-        self.pose_pub.publish(pose)
-        self.twist_pub.publish(twist)
+        for publisher, message in ((self.twist_pub, twist), (self.pose_pub, pose))[::1 if twist_first else -1]:
+            publisher.publish(message)
+            if twist_first:
+                spin_until(self.executor, lambda: False, 0.01)   # the twist surely first
         spin_until(self.executor, lambda: False, 0.05)
 
     def episode(self, index):
@@ -143,7 +148,8 @@ def test_poses_that_stop_arriving_end_the_episode(monitor):
     assert last.episode_return == pytest.approx(sum(s.reward for s in steps))
 
 
-@pytest.mark.parametrize('broken', [{'z': float('nan')}, {'vx': float('inf')}], ids=['pose', 'twist'])
+@pytest.mark.parametrize('broken', [{'z': float('nan')}, {'vx': float('inf')}, {'quaternion': (0.0, 0.0, 0.0, 0.0)}],
+                         ids=['pose', 'twist', 'zero quaternion'])
 def test_non_finite_input_is_ignored_and_when_it_persists_ends_the_episode_as_lost_tracking(monitor, broken):
     fake, proc = monitor
     fake.request(0)
@@ -159,9 +165,31 @@ def test_non_finite_input_is_ignored_and_when_it_persists_ends_the_episode_as_lo
     assert proc.poll() is None
     assert spin_until(fake.executor, lambda: any(d.level == DiagnosticStatus.WARN and 'non-finite input rejected'
                                                  in d.message for d in fake.diagnostics), timeout=3)
-    assert int(fake.diagnostic_values()['rejected poses' if 'z' in broken else 'rejected twists']) > 0
+    assert int(fake.diagnostic_values()['rejected twists' if 'vx' in broken else 'rejected poses']) > 0
     fake.request(1)                                             # and the monitor goes on
     assert run_until(fake, lambda: len(fake.episode(1)) >= 2)
+
+
+def test_a_twist_before_its_pose_still_makes_the_step(monitor):
+    fake, _ = monitor
+    fake.request(0)
+    assert run_until(fake, lambda: any(s.done for s in fake.episode(0)), twist_first=True)
+    assert [s.step for s in fake.episode(0)] == list(range(11))
+    assert fake.episode(0)[-1].reason == 'time_limit'
+
+
+def test_inputs_with_an_old_stamp_make_no_steps_and_end_the_episode_as_lost_tracking(monitor):
+    fake, _ = monitor
+    fake.request(0)
+    assert run_until(fake, lambda: len(fake.episode(0)) >= 3)
+    stuck = fake.node.get_clock().now().to_msg()
+    fake.frame(stamp=stuck)
+    # The same frame over and over (a camera driver stuck on its last image): no step, and no more
+    # time than pose_timeout_s (0.4 s) before the episode ends.
+    steps_before = len(fake.episode(0))
+    assert run_until(fake, lambda: any(s.done for s in fake.episode(0)), timeout=3, stamp=stuck)
+    assert fake.episode(0)[-1].reason == 'tracking_lost'
+    assert len(fake.episode(0)) <= steps_before + 1
 
 
 def test_leaving_the_arena_truncates(monitor):

@@ -70,7 +70,7 @@ class RewardMonitor(Node):
                                described("walk: m/s; the worst step reward is minus this"))
         self.declare_parameter('termination_penalty', defaults.termination_penalty,
                                described('charge a termination the worst reward of each step not run'))
-        self.declare_parameter('pose_timeout_s', 0.5, described('no usable pose and twist this long mid-episode: tracking lost'))
+        self.declare_parameter('pose_timeout_s', 0.5, described('no step (no usable pose and twist with a new stamp) this long mid-episode: tracking lost'))
         self.declare_parameter('reset_duration_s', 1.0, described('servos held at neutral between episodes'))
         self.declare_parameter('start_pose_deg', [0.0], described(
             "pose an episode starts from, after the neutral one (8 angles, deg, JOINT_NAMES order; "
@@ -124,6 +124,7 @@ class RewardMonitor(Node):
         self.create_timer(get('diagnostics_period_s'), self._publish_diagnostics,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.rejected = {'poses': 0, 'twists': 0}
+        self.waiting_twist = None       # the newest twist whose pose had not arrived yet
         self.rejected_reported = dict(self.rejected)
         self.episode_ends = {}          # reason -> count
 
@@ -133,7 +134,7 @@ class RewardMonitor(Node):
         self.step = 0
         self.episode_return = 0.0
         self.last_step_ns = None        # stamp of the last step's observation
-        self.last_input_clock_ns = None  # node clock at the last usable pose and twist (a step could be made)
+        self.last_input_clock_ns = None  # node clock at the last step (or the episode's start)
         self.reset_started_ns = None    # node clock when the reset phase began
         self.needs_put_back = False
 
@@ -147,7 +148,15 @@ class RewardMonitor(Node):
             self.log.error('ignoring a pose with non-finite values')
             self.rejected['poses'] += 1
             return
+        if abs(math.sqrt(o.x ** 2 + o.y ** 2 + o.z ** 2 + o.w ** 2) - 1.0) > 0.1:
+            self.log.error('ignoring a pose whose orientation is not a unit quaternion')
+            self.rejected['poses'] += 1
+            return
         self.poses.add(msg)
+        # Its twist (same stamp) may have come first: the step happens now.
+        if self.waiting_twist is not None and self.waiting_twist.header.stamp == msg.header.stamp:
+            twist, self.waiting_twist = self.waiting_twist, None
+            self._on_twist(twist)
 
     def _on_twist(self, twist: TwistStamped):
         """A step happens when a twist arrives: its pose (same stamp) came just before it."""
@@ -156,15 +165,18 @@ class RewardMonitor(Node):
         stamp = stamp_to_ns(twist.header.stamp)
         pose = self.poses.exact(stamp)
         if pose is None:
+            self.waiting_twist = twist    # (topics are delivered independently: its pose may be on its way)
             return
         v, w = twist.twist.linear, twist.twist.angular
         if not np.all(np.isfinite([v.x, v.y, v.z, w.x, w.y, w.z])):
             self.log.error('ignoring a twist with non-finite values: no step at its stamp')
             self.rejected['twists'] += 1
             return
-        self.last_input_clock_ns = self.get_clock().now().nanoseconds
         if self.last_step_ns is not None and stamp - self.last_step_ns < 0.9 * self.period_ns:
-            return   # the camera runs faster than the control rate: one step per control period
+            return   # the camera runs faster than the control rate (or the stamp is old): no step
+        # The lost-tracking clock restarts at each step, not at each input: inputs with old or
+        # repeated stamps make no steps and must not keep an episode alive.
+        self.last_input_clock_ns = self.get_clock().now().nanoseconds
         p, o, v = pose.pose.position, pose.pose.orientation, twist.twist.linear
         position, quaternion = np.array([p.x, p.y, p.z]), (o.x, o.y, o.z, o.w)
         reward = 0.0 if self.last_step_ns is None else tasks.reward(self.settings, position, quaternion,
@@ -188,7 +200,7 @@ class RewardMonitor(Node):
         now = self.get_clock().now().nanoseconds
         if self.phase == 'running':
             if self.last_input_clock_ns is not None and now - self.last_input_clock_ns > self.pose_timeout_ns:
-                self.get_logger().warn('no usable pose and twist for too long: ending the episode (tracking lost) '
+                self.get_logger().warn('no step (no usable pose and twist) for too long: ending the episode (tracking lost) '
                                        'and commanding the neutral pose')
                 self._end_episode(self.get_clock().now().to_msg(), 0.0, terminated=True, reason='tracking_lost')
             return
@@ -251,7 +263,7 @@ class RewardMonitor(Node):
         now = self.get_clock().now().nanoseconds
         values = {'task': self.settings.task, 'phase': self.phase, 'episode': self.episode, 'step': self.step,
                   'return so far': f'{self.episode_return:.6g}',
-                  'input age s': 'n/a' if self.last_input_clock_ns is None
+                  'seconds since the last step': 'n/a' if self.last_input_clock_ns is None
                   else f'{(now - self.last_input_clock_ns) / 1e9:.3f}',
                   'rejected poses': self.rejected['poses'], 'rejected twists': self.rejected['twists'],
                   **{f'episodes ended {reason}': n for reason, n in sorted(self.episode_ends.items())}}

@@ -174,6 +174,8 @@ class Learner(Node):
         self.skipped_reported, self.diagnostics_sent_at = 0, 0.0
 
         self.current_episode = None
+        self.seen_from_start = False    # this episode's step 0 arrived (else it was joined part-way)
+        self.last_status_step = -1      # the step of this episode's newest status
         self.pending = None             # (stamp_ns, EpisodeStep, wall deadline) waiting for its observation
         self.previous = None            # (observation, action) of the last step
         self.episode_steps = 0
@@ -200,18 +202,43 @@ class Learner(Node):
             return
         if self.done or step.episode != self.current_episode:
             return   # not the episode this learner asked for (e.g. a resumed run's monitor is behind)
+        if not self.seen_from_start:
+            if step.step != 0:
+                # A learner restarted while the monitor ran this episode: acting from the middle of it
+                # would record an episode it did not see whole. Let it end; the monitor then runs it
+                # again, since this episode is still the one asked for (the request is latched).
+                if self.last_status_step < 0:
+                    self.log.warn(f'joined episode {step.episode} at step {step.step} (the monitor was running '
+                                  'it already): waiting for it to start again')
+                self.last_status_step = step.step
+                if step.done:
+                    self.next_episode_pub.publish(Int64(data=self.current_episode))
+                return
+            self.seen_from_start = True
+        elif step.step <= self.last_status_step:
+            # The monitor started this episode over (it was restarted): what came before is cut off.
+            self.log.warn(f'episode {step.episode} started again at step {step.step} (after step '
+                          f'{self.last_status_step}; the monitor restarted?): continuing from there')
+            self.pending = None
+            self._cut_transitions()
+            self.past_actions[:] = 0.0
+            self.spec.reset()
+            self.episode_steps, self.episode_actions = 0, []
+        self.last_status_step = step.step
+        if self.pending is not None:
+            self._retry_pending(give_up=True)   # the next step is here: the one still waiting is over
         self.labels = step.labels
         if self.reward_scale is None:
             self.reward_scale = self._choose_reward_scale(step.labels.get('task', ''))
         self.pending = (stamp_to_ns(message.header.stamp), step, time.monotonic() + 0.25)
         self._retry_pending()
 
-    def _retry_pending(self):
+    def _retry_pending(self, give_up=False):
         if self.pending is None:
             return
         stamp, step, deadline = self.pending
         observation = self.spec.observation(stamp)
-        if observation is None and time.monotonic() <= deadline:
+        if observation is None and not give_up and time.monotonic() <= deadline:
             return
         self.pending = None
         if observation is None or not np.all(np.isfinite(observation)):
@@ -223,6 +250,7 @@ class Learner(Node):
             if observation is None:
                 self.log.warn(f'step {step.step}: observation incomplete after 0.25 s; the last command stands')
             self.skipped_steps += 1
+            self._skip_step()
             return
         self._step(np.concatenate([observation, self.past_actions.ravel()]), step)
 
@@ -257,16 +285,35 @@ class Learner(Node):
             self.past_actions = np.concatenate([action[None].astype(np.float32), self.past_actions[:-1]])
         self.episode_actions.append(action)
 
+    def _cut_transitions(self):
+        """The next transition would not start where the last one ended: close the open n-step windows
+        at the last observation (bootstrapping from it) and start afresh at the next observed step."""
+        if self.previous is not None and not self.evaluate:
+            for transition in self.returns.truncate(self.previous[0]):
+                self.buffer.add(*transition)
+        self.previous = None
+
+    def _skip_step(self):
+        """A step without a usable observation: nothing to act on, and no transition may span it (its
+        reward would be lost and two control periods counted as one). The last command stands for
+        another period, and the action history says so."""
+        self._cut_transitions()
+        if len(self.past_actions) and self.episode_actions:
+            self.past_actions = np.concatenate([self.past_actions[:1], self.past_actions[:-1]])
+
     def _end_without_observation(self, step):
         """The episode ended where nothing was observed (tracking lost): close it all the same.
 
         A terminated transition's next observation never enters its target (no bootstrapping), so
-        the last one is stored with the previous observation in that place. A truncation without an
-        observation cannot be stored honestly and is dropped.
+        the last one is stored with the previous observation in that place. A truncation's last
+        transition cannot be stored honestly and is dropped; the n-step windows before it close at the
+        previous observation.
         """
         if self.previous is not None and step.terminated and not self.evaluate:
             previous_observation, _ = self.previous
             self._store(*self.previous, step.reward, previous_observation, True, True)
+        else:
+            self._cut_transitions()   # the windows before the last step still close honestly
         self.log.warn(f'episode {step.episode} ended ({step.reason}) without an observation at its last step')
         self._end_episode(step)
 
@@ -310,7 +357,7 @@ class Learner(Node):
                                       f'{rate:.0f} updates/s', refresh=True)
         self.previous, self.episode_steps, self.episode_actions = None, 0, []
         self.past_actions[:] = 0.0
-        self.returns.clear()    # a truncation without an observation leaves windows that cannot be closed
+        self.returns.clear()    # (closed already: _store or _cut_transitions emptied them)
         self.spec.reset()
         self._ask_for_episode()
 
@@ -418,6 +465,7 @@ class Learner(Node):
                 return
             # Numbered after the training episodes (and any earlier evaluation of this run).
             self.current_episode = self.counters['episode'] + len(self.evaluated) + self.earlier_evaluations
+            self.seen_from_start, self.last_status_step = False, -1
             self.state = 'waiting'
             self.next_episode_pub.publish(Int64(data=self.current_episode))
             return
@@ -425,6 +473,7 @@ class Learner(Node):
             self._finish()
             return
         self.current_episode = self.counters['episode']
+        self.seen_from_start, self.last_status_step = False, -1
         self.state = 'waiting'
         # Warm-up actions: a generator per (seed, episode), so a resumed run does not replay the
         # random actions of its first episodes.
