@@ -308,3 +308,30 @@ def test_recorder_drops_and_counts_when_full_but_keeps_episode_boundaries(tmp_pa
     assert [topic for topic, _, _ in messages] == ['/s']
     assert metadata['episode']['return'] == '1.0'
     assert (tmp_path / 'episode_0004.mcap').read_bytes() == b'from an earlier logger'
+
+
+def test_a_message_received_before_the_end_status_lands_in_that_episode_even_when_handed_over_after(tmp_path):
+    """The executor takes the status subscription first in each round: the last frame received before
+    the end status can reach the recorder after it, and must still land in the ended episode's file."""
+    recorder = EpisodeRecorder(tmp_path, 'r', end_linger_s=0.3, log_info=lambda _: None)
+    recorder.start()
+    recorder.add_topic(TopicRecord('/b', 'std_msgs/msg/Bool', full_definition('std_msgs/msg/Bool')))
+    recorder.add_topic(TopicRecord('/s', 'diagnostic_msgs/msg/DiagnosticArray',
+                                   full_definition('diagnostic_msgs/msg/DiagnosticArray')))
+    bool_message = serialize_message(Bool(data=True))
+    end = EpisodeEvent(episode=0, phase='truncated', terminated=False, truncated=True, values={'return': '2.0'})
+    status = serialize_message(episode_status(0, 1, 'truncated', 2.0, False))
+    assert recorder.submit_message('/b', bool_message, 10, 10, received_ns=1_000)
+    assert recorder.submit_message('/s', status, 30, 30, event=end, received_ns=3_000)
+    assert recorder.submit_message('/b', bool_message, 20, 20, received_ns=2_000)   # before the status
+    assert recorder.submit_message('/b', bool_message, 40, 40, received_ns=4_000)   # after it: the next file
+    time.sleep(0.6)
+    assert (tmp_path / 'episode_0000.mcap').exists()
+    assert recorder.submit_message('/b', bool_message, 50, 50, received_ns=2_500)   # too late: the next file
+    recorder.close()
+    _, _, messages, metadata = read_file(tmp_path / 'episode_0000.mcap')
+    assert sorted((m.log_time, topic) for topic, m, _ in messages) == [(10, '/b'), (20, '/b'), (30, '/s')]
+    assert metadata['episode']['return'] == '2.0' and metadata['episode']['partial'] == 'false'
+    _, _, messages, _ = read_file(tmp_path / 'episode_0001_partial.mcap')
+    assert [m.log_time for _, m, _ in messages] == [40, 50]
+

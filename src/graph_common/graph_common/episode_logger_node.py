@@ -173,7 +173,8 @@ class EpisodeLoggerNode(Node):
             max_queue_bytes=int(float(self.get_parameter('queue_max_megabytes').value) * 1e6),
             chunk_size=int(self.get_parameter('chunk_size').value),
             log_info=lambda text: self._writer_logger().info(text),
-            log_error=lambda text: self._writer_logger().error(text))
+            # Throttled: a full disk fails every write, and each error line is itself recorded (/rosout).
+            log_error=lambda text: self._writer_logger().error(text, throttle_duration_sec=5.0))
         try:
             self.recorder.start()
         except OSError as error:
@@ -269,7 +270,12 @@ class EpisodeLoggerNode(Node):
                 self.get_logger().error(f'cannot record {topic}: {error}')
             return
         qos = adapted_qos([p.qos_profile for p in publishers], self.history_depth)
-        self._subscribe(topic, type_name, msg_class, qos, functools.partial(self.on_message, topic))
+        try:
+            self._subscribe(topic, type_name, msg_class, qos, functools.partial(self.on_message, topic))
+        except Exception as error:   # e.g. its Python module imports but its C type support does not
+            if topic not in self.skipped_topics:
+                self.skipped_topics.add(topic)
+                self.get_logger().error(f'cannot subscribe to {topic} ({type_name}): {error!r}; not recorded')
 
     def _announce(self, topic, type_name, publishers):
         """Tell the recorder about a topic: schema text, offered QoS, type hash."""
@@ -320,7 +326,8 @@ class EpisodeLoggerNode(Node):
     def on_message(self, topic, data, info):
         log_time, publish_time = self.receive_times(info)
         self.recorder.submit_message(topic, data, log_time, publish_time,
-                                     info.get('publication_sequence_number') or 0)
+                                     info.get('publication_sequence_number') or 0,
+                                     received_ns=info.get('received_timestamp') or None)
 
     def on_episode_status(self, data, info):
         log_time, publish_time = self.receive_times(info)
@@ -337,7 +344,8 @@ class EpisodeLoggerNode(Node):
                                             f'recorded, no episode boundary')
         # Without an event the status is an ordinary message (and may be dropped when the queue is full).
         self.recorder.submit_message(self.status_topic, data, log_time, publish_time,
-                                     info.get('publication_sequence_number') or 0, event=event)
+                                     info.get('publication_sequence_number') or 0, event=event,
+                                     received_ns=info.get('received_timestamp') or None)
 
     # ---- diagnostics --------------------------------------------------------------------------
 

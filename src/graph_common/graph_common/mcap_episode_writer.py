@@ -18,11 +18,13 @@ storage plugin writes them:
 - zstd-compressed chunks with CRCs, message/chunk/metadata indexes, a summary.
 
 Episodes: messages go into the open file `episode_<NNNN>.mcap` (opened by the
-first message after the previous episode ended). When a status with
-terminated or truncated arrives, the recorder writes that message, then a
-metadata record named `episode` (run configuration, episode index, task,
-algorithm, seed, return, ...), and finishes and closes the file, so a crash
-loses at most the episode in progress: an MCAP file that never reached
+first message received after the previous episode ended). When a status
+with terminated or truncated arrives, the recorder writes that message, keeps
+the file open `end_linger_s` (0.5 s) for messages received before the status
+but handed over after it, then writes a metadata record named `episode` (run
+configuration, episode index, task, algorithm, seed, return, ...) and finishes
+and closes the file, so a crash loses at most the episode in progress (and
+the half second after an episode's end): an MCAP file that never reached
 finish() has no summary and the normal reader refuses it. On close() the open
 file is finished too and renamed `episode_<NNNN>_partial.mcap`, with
 partial=true in its metadata.
@@ -194,16 +196,34 @@ class _Item:
     log_time: int = 0
     publish_time: int = 0
     sequence: int = 0
+    received_ns: int = 0          # when the middleware received it (wall clock): which file it belongs to
     record: Optional[TopicRecord] = None
     event: Optional[EpisodeEvent] = None
 
 
+@dataclass
+class _EndingFile:
+    """An episode file whose end status has been written, kept open a moment for what came before it."""
+    file: 'EpisodeFile'
+    index: int
+    event: EpisodeEvent
+    end_received_ns: int          # the end status's receive time: messages received up to it belong here
+    finish_at: float              # monotonic time at which it is finished
+
+
 class EpisodeRecorder:
-    """Owns the writer thread, the bounded queue and the episode files of one run folder."""
+    """Owns the writer thread, the bounded queue and the episode files of one run folder.
+
+    An episode file ends with its episode's end status, by the time each message was *received*:
+    the executor hands the recorder messages of different topics in its own order (the status
+    subscription's first in each round), so a camera frame or the last command received just before
+    the end status can come to the recorder after it. The finished episode's file stays open for
+    `end_linger_s` for those; messages received after the status go to the next file.
+    """
 
     def __init__(self, run_dir, run_id: str, run_config: str = '', *, extra_metadata: Optional[dict] = None,
                  max_queue_messages: int = 2000, max_queue_bytes: int = 256 * 1024 * 1024,
-                 chunk_size: int = 4 * 1024 * 1024,
+                 chunk_size: int = 4 * 1024 * 1024, end_linger_s: float = 0.5,
                  log_info: Callable[[str], None] = print, log_error: Callable[[str], None] = print):
         self.run_dir = Path(run_dir)
         self.run_id = run_id
@@ -212,6 +232,7 @@ class EpisodeRecorder:
         self.max_queue_messages = max_queue_messages
         self.max_queue_bytes = max_queue_bytes
         self.chunk_size = chunk_size
+        self.end_linger_s = end_linger_s
         self.log_info = log_info
         self.log_error = log_error
 
@@ -236,6 +257,7 @@ class EpisodeRecorder:
         self._file_index: Optional[int] = None
         self._file_episode: Optional[int] = None   # the monitor's episode id adopted by the open file
         self._last_finished_episode: Optional[int] = None
+        self._ending: Optional[_EndingFile] = None
         self._next_index = 0
 
     # ---- executor side -------------------------------------------------------------------
@@ -250,11 +272,17 @@ class EpisodeRecorder:
         self._put(_Item('topic', topic=record.topic, record=record), always=True)
 
     def submit_message(self, topic: str, data: bytes, log_time: int, publish_time: int,
-                       sequence: int = 0, event: Optional[EpisodeEvent] = None) -> bool:
-        """Queue one serialized message; False (and counted as dropped) when the queue is full."""
+                       sequence: int = 0, event: Optional[EpisodeEvent] = None,
+                       received_ns: Optional[int] = None) -> bool:
+        """Queue one serialized message; False (and counted as dropped) when the queue is full.
+
+        received_ns: when it was received (wall clock ns; default now), which decides its file.
+        An episode's end status is always queued; its other statuses count against the limits.
+        """
         return self._put(_Item('message', topic=topic, data=data, log_time=log_time,
-                               publish_time=publish_time, sequence=sequence, event=event),
-                         always=event is not None)
+                               publish_time=publish_time, sequence=sequence, event=event,
+                               received_ns=received_ns if received_ns is not None else time.time_ns()),
+                         always=event is not None and event.ends_episode)
 
     def close(self, timeout: float = 30.0):
         """Write what is queued, finish the open file as partial, stop the writer thread."""
@@ -272,6 +300,7 @@ class EpisodeRecorder:
         return self._thread.is_alive()
 
     def stats(self) -> dict:
+        current = self._file      # (read once: the writer thread may close it meanwhile)
         with self._condition:
             depth, queued_bytes = len(self._queue), self._queue_bytes
         return {
@@ -283,7 +312,7 @@ class EpisodeRecorder:
             'queue_bytes': queued_bytes,
             'episodes_finished': self.episodes_finished,
             'write_errors': self.write_errors,
-            'current_file': str(self._file.path) if self._file else '',
+            'current_file': str(current.path) if current is not None else '',
         }
 
     def _put(self, item: _Item, always: bool) -> bool:
@@ -310,9 +339,18 @@ class EpisodeRecorder:
         while True:
             with self._condition:
                 while not self._queue:
-                    self._condition.wait()
-                item = self._queue.popleft()
-                self._queue_bytes -= len(item.data)
+                    if self._ending is not None and time.monotonic() >= self._ending.finish_at:
+                        break
+                    self._condition.wait(None if self._ending is None
+                                         else max(0.0, self._ending.finish_at - time.monotonic()))
+                item = self._queue.popleft() if self._queue else None
+                if item is not None:
+                    self._queue_bytes -= len(item.data)
+            if self._ending is not None and (item is None or item.kind == 'close'
+                                             or time.monotonic() >= self._ending.finish_at):
+                self._finish_ending()
+            if item is None:
+                continue
             if item.kind == 'close':
                 self._finish_file(partial=True, event=None)
                 return
@@ -336,6 +374,21 @@ class EpisodeRecorder:
             self._count_dropped()
             self.log_error(f'message on {item.topic} before its topic was announced; dropped')
             return
+        if self._ending is not None and item.received_ns <= self._ending.end_received_ns:
+            # Received before the end status that came to us earlier: the ended episode's.
+            try:
+                self._ending.file.write(record, item.data, item.log_time, item.publish_time, item.sequence)
+            except Exception as error:   # (as in _run: report, abandon that file, keep going)
+                self.write_errors += 1
+                self._count_dropped()
+                self.log_error(f'writing {item.topic} to {self._ending.file.path} failed: {error!r}; '
+                               f'this episode file is abandoned')
+                self._ending.file.abandon()
+                self._ending = None
+                return
+            self.written_messages += 1
+            self.written_bytes += len(item.data)
+            return
         if self._file is None:
             self._open_file()
         event = item.event
@@ -348,7 +401,24 @@ class EpisodeRecorder:
         # A repeated final status of the episode just finished must not cut the next one short.
         if event is not None and event.ends_episode and not (
                 event.episode is not None and event.episode == self._last_finished_episode):
-            self._finish_file(partial=False, event=event)
+            self._end_file(event, item.received_ns)
+
+    def _end_file(self, event: EpisodeEvent, received_ns: int):
+        """The open file's episode ended: keep it open `end_linger_s` for what was received before."""
+        self._finish_ending()
+        self._last_finished_episode = event.episode
+        self._ending = _EndingFile(self._file, self._file_index, event, received_ns,
+                                   time.monotonic() + self.end_linger_s)
+        self._file = None
+        self._next_index = self._file_index + 1
+        if self.end_linger_s <= 0:
+            self._finish_ending()
+
+    def _finish_ending(self):
+        if self._ending is None:
+            return
+        ending, self._ending = self._ending, None
+        self._finish(ending.file, ending.index, None, partial=False, event=ending.event)
 
     def _path(self, index: int, partial: bool = False) -> Path:
         return self.run_dir / f'episode_{index:04d}{"_partial" if partial else ""}.mcap'
@@ -391,13 +461,18 @@ class EpisodeRecorder:
         self._file_index = episode
 
     def _finish_file(self, partial: bool, event: Optional[EpisodeEvent]):
+        """Finish the open file now."""
         if self._file is None:
             return
         episode_file, self._file = self._file, None
+        self._finish(episode_file, self._file_index, self._file_episode, partial, event)
+
+    def _finish(self, episode_file: 'EpisodeFile', file_index: int, file_episode: Optional[int],
+                partial: bool, event: Optional[EpisodeEvent]):
         metadata = {
             'run_id': self.run_id,
             'run_config': self.run_config,
-            'file_index': self._file_index,
+            'file_index': file_index,
             'partial': 'true' if partial else 'false',
             'message_count': episode_file.message_count,
             'start_time_ns': episode_file.first_log_time or 0,
@@ -417,14 +492,14 @@ class EpisodeRecorder:
             })
             self._last_finished_episode = event.episode
         else:
-            metadata['episode'] = self._file_episode if self._file_episode is not None else ''
+            metadata['episode'] = file_episode if file_episode is not None else ''
         try:
             for record in self._topics.values():
                 episode_file.ensure_channel(record)   # every known topic is listed, silent ones too
             size = episode_file.finish(metadata)
             final_path = episode_file.path
             if partial:
-                final_path = self._free_partial_path(self._file_index)
+                final_path = self._free_partial_path(file_index)
                 os.rename(episode_file.path, final_path)
         except Exception as error:
             self.write_errors += 1
@@ -435,6 +510,6 @@ class EpisodeRecorder:
         self.finished_files.append(final_path)
         if not partial:
             self.episodes_finished += 1
-        self._next_index = self._file_index + 1
+        self._next_index = max(self._next_index, file_index + 1)
         self.log_info(f'{"partial episode" if partial else "episode"} file finished: {final_path} '
                       f'({episode_file.message_count} messages, {size / 1e6:.1f} MB)')
