@@ -119,6 +119,7 @@ def test_logger_writes_one_finished_rosbag2_mcap_per_episode(node_processes, rcl
 
     published = {}       # (episode, topic) -> list of what was published
     twist_publisher = None
+    extra_joint_publishers = []
 
     def run_episode(episode, end, episode_return):
         nonlocal twist_publisher
@@ -126,6 +127,9 @@ def test_logger_writes_one_finished_rosbag2_mcap_per_episode(node_processes, rcl
             # A topic that appears mid-run is picked up by periodic discovery.
             twist_publisher = node.create_publisher(TwistStamped, 'twist', RELIABLE)
             wait_for(lambda: logger_subscribed(node, f'{NAMESPACE}/twist'), 10, 'the logger to find twist')
+            # A second joint_states publisher (latched, silent): the files from now on list its QoS too.
+            extra_joint_publishers.append(node.create_publisher(JointState, 'joint_states', LATCHED))
+            time.sleep(1.0)
         for step in range(STEPS):
             stamp = node.get_clock().now().to_msg()
             img = image(episode, step, stamp)
@@ -201,6 +205,8 @@ def test_logger_writes_one_finished_rosbag2_mcap_per_episode(node_processes, rcl
         qos = {topic: yaml.safe_load(c.metadata['offered_qos_profiles']) for topic, c in channels.items()}
         assert qos[f'{NAMESPACE}/camera/image_raw'][0]['reliability'] == 'best_effort'
         assert qos[f'{NAMESPACE}/joint_states'][0]['reliability'] == 'reliable'
+        assert sorted(q['durability'] for q in qos[f'{NAMESPACE}/joint_states']) == \
+            (['volatile'] if episode == 1 else ['transient_local', 'volatile'])
         assert qos[f'{NAMESPACE}/estop'][0]['durability'] == 'transient_local'
         assert qos[f'{NAMESPACE}/episode_status'][0]['reliability'] == 'reliable'
         assert set(qos[f'{NAMESPACE}/pose'][0]) >= {'history', 'depth', 'deadline', 'lifespan', 'liveliness',

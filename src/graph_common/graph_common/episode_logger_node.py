@@ -85,6 +85,7 @@ class Recording:
     msg_class: type
     qos: QoSProfile
     callback: object
+    offered_qos: str = ''           # the publishers' QoS as last written to the channel metadata
 
 
 def parameter_files(argv) -> dict:
@@ -252,6 +253,11 @@ class EpisodeLoggerNode(Node):
                 continue                   # QoS cannot be matched until a publisher exists
             if topic in self.recordings:
                 self._check_compatibility(topic, publishers)
+                offered = offered_qos_profiles_yaml([p.qos_profile for p in publishers])
+                if offered != self.recordings[topic].offered_qos:
+                    # Publishers came or went: files from now on carry their QoS (what mcap_play replays with).
+                    self.recordings[topic].offered_qos = offered
+                    self._announce(topic, self.recordings[topic].type_name, publishers)
             else:
                 self._start_recording(topic, types, publishers)
 
@@ -272,6 +278,7 @@ class EpisodeLoggerNode(Node):
         qos = adapted_qos([p.qos_profile for p in publishers], self.history_depth)
         try:
             self._subscribe(topic, type_name, msg_class, qos, functools.partial(self.on_message, topic))
+            self.recordings[topic].offered_qos = offered_qos_profiles_yaml([p.qos_profile for p in publishers])
         except Exception as error:   # e.g. its Python module imports but its C type support does not
             if topic not in self.skipped_topics:
                 self.skipped_topics.add(topic)
