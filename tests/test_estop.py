@@ -238,3 +238,32 @@ def test_a_stop_always_counts_and_only_a_newer_release_ends_it(tmp_path, ros_dom
                 driver.destroy_node()
         finally:
             context.try_shutdown()
+
+
+def test_a_stop_shorter_than_an_io_step_still_switches_torque_off(tmp_path, ros_domain):
+    """A stop and its release handed to the driver back to back (in-process: over DDS a depth-1 latched
+    writer may replace the stop by the release before it is delivered): torque goes off, then on again."""
+    from rclpy.context import Context
+
+    from realant_bringup.servo_driver_node import ServoDriver
+    with RealAntFirmwareFake(tmp_path / 'ttyACM_realant') as fake:
+        context = Context()
+        rclpy.init(context=context, domain_id=ros_domain,
+                   args=['--ros-args', '-p', 'backend:=firmware', '-p', f'port:={fake.port}',
+                         '-p', 'estop_grace_s:=0.0'])
+        try:
+            driver = ServoDriver(context=context)
+            try:
+                assert fake.wait_for(lambda: ATTACH in fake.received_lines, 5.0)
+                received = len(fake.received_lines)
+                driver.on_estop(Bool(data=True), {'source_timestamp': 1_000})
+                driver.on_estop(Bool(data=False), {'source_timestamp': 2_000})
+                assert fake.wait_for(lambda: ATTACH in fake.received_lines[received:], 5.0), \
+                    fake.received_lines[received:]
+                after = fake.received_lines[received:]
+                assert after[0] == DETACH and after[2] == ATTACH, after   # (between them: goals = where it is)
+            finally:
+                driver.destroy_node()
+        finally:
+            context.try_shutdown()
+

@@ -233,22 +233,13 @@ def test_firmware_faults_watchdog_and_reconnect(tmp_path, node_processes, probe)
         assert 'Traceback' not in log_of(driver)
 
 
-def test_firmware_estop_tap_and_torque_back_on_only_at_a_good_reading(tmp_path, node_processes, probe):
-    """A stop shorter than one I/O step still switches torque off; torque comes back on only at a reading
-    the board did not report bad afterwards (it sends the goal in place of a position it failed to read)."""
+def test_firmware_torque_back_on_only_at_a_reading_the_board_did_not_report_bad(tmp_path, node_processes, probe):
+    """The firmware sends the goal in place of a position it failed to read, and says so on the next line:
+    torque must not come back on at such a reading. (A stop shorter than an I/O step: test_estop.py.)"""
     with RealAntFirmwareFake(tmp_path / 'ttyACM_realant') as fake:
         driver = start_driver(node_processes, 'firmware', fake.port)
         probe.wait_for_driver()
         assert fake.wait_for(lambda: b'attach_servos\n' in fake.received_lines, 3.0)
-
-        # A tap: stop and release back to back. Torque goes off, then on again where the robot is.
-        received = len(fake.received_lines)
-        probe.estop.publish(Bool(data=True))
-        probe.estop.publish(Bool(data=False))
-        assert fake.wait_for(lambda: b'attach_servos\n' in fake.received_lines[received:], 3.0)
-        after = fake.received_lines[received:]
-        assert after[0] == b'detach_servos\n', after
-        assert after[1:3] == [firmware_line([512] * 8), b'attach_servos\n'], after
 
         # Stopped; while its position reads fail, the limp robot's hip_1 is pushed (from 512 to 572).
         probe.estop.publish(Bool(data=True))
