@@ -333,6 +333,13 @@ def test_dynamixel_commands_are_sync_writes_of_the_right_units(tmp_path, node_pr
         probe.command(angles_for_units(target))
         probe.spin_for(0.4)
         assert len(fake.instructions(SYNC_WRITE, ADDR_GOAL)) == writes
+        # A torque-off write that did not reach servo 3 (broadcast writes get no reply): the read-back
+        # shows it, and the driver switches it off again.
+        with fake.lock:
+            fake.tables[3][ADDR_TORQUE_ENABLE] = 1
+        assert fake.wait_for(lambda: fake.register(3, ADDR_TORQUE_ENABLE) == 0, 3.0)
+        assert 'servo id(s) 3 still have torque on' in log_of(driver)
+        assert len(fake.instructions(SYNC_WRITE, ADDR_GOAL)) == writes
         assert driver.poll() is None
 
 

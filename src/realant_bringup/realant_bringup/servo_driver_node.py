@@ -514,6 +514,14 @@ class ServoDriver(Node):
                                           throttle_duration_sec=5.0)
             velocity = np.zeros_like(position)
         self.previous_reading = (time_s, position)
+        if (self.torque_applied is False and feedback.torque_enabled is not None
+                and np.any(feedback.torque_enabled)):
+            # Torque was switched off, yet a servo reads back on: a broadcast write gets no reply, so a
+            # lost one goes unnoticed but for this. Send it again.
+            on = [i for i, enabled in zip(self.calibration.servo_ids, feedback.torque_enabled) if enabled]
+            self.get_logger().warning(f'servo id(s) {", ".join(map(str, on))} still have torque on after it was '
+                                      'switched off: switching it off again', throttle_duration_sec=2.0)
+            self.torque_applied = None
 
         msg = JointState()
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(feedback.stamp_ns), 1_000_000_000)
