@@ -59,7 +59,8 @@ Safety, in the order a command meets it:
    first moment (as long as discovery takes less than that; `estop_at_start`
    waits for a release, however long).
 Nothing moves before the first feedback: the step limit needs to know where
-the joints are.
+the joints are. Torque off is checked against what the servos read back
+(Dynamixel): one still on gets the torque-off again.
 
 Threads: all port I/O happens on one I/O thread, which also reconnects a lost
 port with growing back-off (0.5 s ... 4 s), so a dead port never blocks the
