@@ -27,6 +27,7 @@ the driver with `estop_at_start: true`.
 import argparse
 import os
 import select
+import signal
 import sys
 import time
 
@@ -172,8 +173,12 @@ def run_interactive(switch: EstopSwitch, stream=None) -> int:
         tty.setcbreak(fd)                     # keys without Enter; Ctrl-C still interrupts
     print('[space] stop   [r] release   [q] quit', flush=True)
     shown = None
+    # Ctrl-C ends the loop through a flag, not a KeyboardInterrupt: raised inside rclpy's C code (the
+    # wait in spin_once) it can come out as another exception and an exit code of 1.
+    interrupted = []
+    previous_handler = signal.signal(signal.SIGINT, lambda *_: interrupted.append(True))
     try:
-        while True:
+        while not interrupted:
             ready, _, _ = select.select([fd], [], [], 0.1)
             if ready:
                 key = os.read(fd, 1).decode(errors='replace').lower()
@@ -187,13 +192,14 @@ def run_interactive(switch: EstopSwitch, stream=None) -> int:
                 print(state, flush=True)
                 shown = state
     finally:
+        signal.signal(signal.SIGINT, previous_handler)
         if saved is not None:
             import termios
             termios.tcsetattr(fd, termios.TCSADRAIN, saved)
         if switch.topic_value:
             print('the stop stays on in the running drivers; a driver started from now on will not see it',
                   flush=True)
-    return 0
+    return 130 if interrupted else 0
 
 
 def main(argv=None):

@@ -264,7 +264,7 @@ class ServoDriver(Node):
         self.latest_bad_readings = 0    # the back-end's bad_readings count when `latest` was read
         # The reading torque comes back on at: the one before `latest`, once no report that it was bad
         # followed it (the firmware reports a failed read after the meas line it spoiled), with the
-        # monotonic time it arrived; None until there is one.
+        # monotonic time it arrived and the bad_readings count then; None until there is one.
         self.confirmed = None
         # --- I/O thread only ---
         self.torque_applied = None      # what the servos were last told; None: unknown (just connected)
@@ -544,7 +544,7 @@ class ServoDriver(Node):
             self.window['feedback'] += 1
             bad_readings = self.backend.counters.bad_readings
             if self.latest is not None and bad_readings == self.latest_bad_readings:
-                self.confirmed = (self.latest[1], self.last_feedback_time)
+                self.confirmed = (self.latest[1], self.last_feedback_time, bad_readings)
             self.last_feedback_time = time.monotonic()
             self.latest = (feedback, position)
             self.latest_bad_readings = bad_readings
@@ -576,8 +576,12 @@ class ServoDriver(Node):
         # Torque on needs where the joints are now: a reading confirmed good and fresh. The goals set
         # before torque went off are old; a limp robot may have sagged or been moved since.
         if confirmed is None or time.monotonic() - confirmed[1] > self.feedback_timeout:
-            reason = ('the device reported its last reading bad (failed read)'
-                      if confirmed is not None or self.backend.counters.bad_readings else 'no fresh reading yet')
+            if self.backend.counters.bad_readings > (confirmed[2] if confirmed is not None else 0):
+                reason = 'the device reports failed reads'
+            elif confirmed is None:
+                reason = 'no complete reading of every servo yet'
+            else:
+                reason = f'no complete reading of every servo for {time.monotonic() - confirmed[1]:.1f} s'
             with self.lock:
                 self.torque_waiting = reason
             self.get_logger().warning(f'torque stays off until a good, fresh servo reading: {reason}',
