@@ -221,9 +221,7 @@ class Learner(Node):
                           f'{self.last_status_step}; the monitor restarted?): continuing from there')
             self.pending = None
             self._cut_transitions()
-            self.past_actions[:] = 0.0
-            self.spec.reset()
-            self.episode_steps, self.episode_actions = 0, []
+            self._forget_episode()
         self.last_status_step = step.step
         if self.pending is not None:
             self._retry_pending(give_up=True)   # the next step is here: the one still waiting is over
@@ -293,6 +291,13 @@ class Learner(Node):
                 self.buffer.add(*transition)
         self.previous = None
 
+    def _forget_episode(self):
+        """A fresh start for the next steps: no previous step, no action history, empty frame stack."""
+        self.previous, self.episode_steps, self.episode_actions = None, 0, []
+        self.past_actions[:] = 0.0
+        self.returns.clear()    # (closed already where they could be: _store or _cut_transitions)
+        self.spec.reset()
+
     def _skip_step(self):
         """A step without a usable observation: nothing to act on, and no transition may span it (its
         reward would be lost and two control periods counted as one). The last command stands for
@@ -355,10 +360,7 @@ class Learner(Node):
         self.progress.update(1)
         self.progress.set_postfix_str(f'return {step.episode_return:.3f} | steps {self.episode_steps} | '
                                       f'{rate:.0f} updates/s', refresh=True)
-        self.previous, self.episode_steps, self.episode_actions = None, 0, []
-        self.past_actions[:] = 0.0
-        self.returns.clear()    # (closed already: _store or _cut_transitions emptied them)
-        self.spec.reset()
+        self._forget_episode()
         self._ask_for_episode()
 
     def _end_evaluation_episode(self, step):
@@ -374,9 +376,7 @@ class Learner(Node):
         self.tensorboard.flush()
         self.progress.update(1)
         self.progress.set_postfix_str(f'return {step.episode_return:.3f} | steps {self.episode_steps}', refresh=True)
-        self.previous, self.episode_steps, self.episode_actions = None, 0, []
-        self.past_actions[:] = 0.0
-        self.spec.reset()
+        self._forget_episode()
         self._ask_for_episode()
 
     def _train_pending(self):
